@@ -1,0 +1,269 @@
+"""Exact, batched 1X imbalance response of a rotor on clearance-dependent journal bearings.
+
+The finite-element model is ROSS's (same matrices, same bearing formulas); only the linear
+algebra is reorganised, without approximation:
+
+1. Lateral DOF (x, y, alpha, beta) decouple from axial/torsional ones for a straight shaft,
+   and the unbalance only loads lateral DOF, so only those n = 4 * nodes are kept.
+2. Synchronous dynamic stiffness (ROSS's `transfer_matrix` with speed = frequency = w):
+       Z(w) = K + Kb(w) - w^2 M + i w (C + Cb(w) + w G).
+   Split Kb + i w Cb = Kc + D(w, c) with a constant isotropic reference stiffness Kc at the
+   bearings. The rest, Z0(s) = (K + Kc) + s C + s^2 (M - i G) with s = i w, is a quadratic
+   matrix polynomial; its linearisation (A0 + s A1) z = [f; 0] has the eigen-decomposition
+   A0 V = -A1 V Lambda, hence Z0(s)^-1 = V_top (s - Lambda)^-1 (A1 V)^-1 [I; 0]: every speed
+   costs a diagonal scaling instead of a factorisation.
+3. The bearing part D (4 x 4: x, y at two bearings) is added back exactly with the
+   Woodbury identity: q = h - H_B (I + D A)^-1 D h_B, where h = Z0^-1 f, A = B^T Z0^-1 B.
+4. The unbalance force is ROSS's: F_x = m w^2 e^{i phi}, F_y = -i m w^2 e^{i phi}. A location
+   between nodes gets the consistent nodal loads of its Timoshenko element (the element's
+   cubic shape functions with its shear parameter phi), so the response is continuous in
+   location and equals the nodal one on nodes.
+
+The result at a probe is the complex phasor X cos(a) + Y sin(a) along the probe angle a,
+as ROSS's `Probe`; its modulus is the 0-peak amplitude.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+
+from . import journal_bearing
+from .rotor_model import PARAMETER_NAMES, RotorSpec
+
+__all__ = ["SOLVER_VERSION", "Response", "ImbalanceSolver", "validate_inputs", "shape_function_loads"]
+
+SOLVER_VERSION = "modal-woodbury-1"
+"""Changes whenever the solver's numbers could change; datasets record it."""
+
+_LAT = (0, 1, 3, 4)  # x, y, alpha, beta within ROSS's 6 DOF per node
+
+
+@dataclass(frozen=True)
+class Response:
+    """1X response at the probes.
+
+    complex_m: (n, n_speeds, n_probes) complex, metres (phasor along each probe's direction).
+    """
+
+    complex_m: np.ndarray
+
+    @property
+    def amplitude_um(self) -> np.ndarray:
+        """0-peak amplitude, micrometres, (n, n_speeds, n_probes)."""
+        return np.abs(self.complex_m) * 1e6
+
+
+def validate_inputs(spec: RotorSpec, params: np.ndarray, speeds: np.ndarray | None = None) -> None:
+    """Raise ValueError naming the first parameter that is non-finite or out of its range."""
+    params = np.asarray(params, dtype=float)
+    if params.ndim != 2 or params.shape[1] != len(PARAMETER_NAMES):
+        raise ValueError(f"params must have shape (n, {len(PARAMETER_NAMES)}) for {PARAMETER_NAMES}, got {params.shape}")
+    for j, name in enumerate(PARAMETER_NAMES):
+        _check_column(spec, name, params[:, j])
+    if speeds is not None:
+        _check_column(spec, "speed", np.asarray(speeds, dtype=float).ravel())
+
+
+def _check_column(spec: RotorSpec, name: str, col: np.ndarray) -> None:
+    r = spec.ranges[name]
+    bad = ~np.isfinite(col) | (col < r.low) | (col > r.high)
+    if bad.any():
+        i = int(np.argmax(bad))
+        r.check(float(col[i]))  # raises with the parameter, value and range
+
+
+def shape_function_loads(xi: np.ndarray, length: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """Consistent nodal loads of a unit transverse point force in a Timoshenko element.
+
+    xi: (n,) local position in [0, 1]; length: (n,) element length [m]; phi: (n,) shear
+    parameter. Returns (n, 4) weights for [u0, L-scaled rotation 0, u1, rotation 1]: the
+    element's displacement shape functions (Przemieniecki; Friswell 2010 eq. 5.47):
+        N1 = (1 - 3xi^2 + 2xi^3 + phi (1 - xi)) / (1 + phi)
+        N2 = L (xi - 2xi^2 + xi^3 + phi (xi - xi^2) / 2) / (1 + phi)
+        N3 = (3xi^2 - 2xi^3 + phi xi) / (1 + phi)
+        N4 = L (-xi^2 + xi^3 - phi (xi - xi^2) / 2) / (1 + phi)
+    """
+    x2, x3 = xi * xi, xi * xi * xi
+    d = 1.0 + phi
+    n1 = (1 - 3 * x2 + 2 * x3 + phi * (1 - xi)) / d
+    n2 = length * (xi - 2 * x2 + x3 + phi * (xi - x2) / 2) / d
+    n3 = (3 * x2 - 2 * x3 + phi * xi) / d
+    n4 = length * (-x2 + x3 - phi * (xi - x2) / 2) / d
+    return np.stack([n1, n2, n3, n4], axis=-1)
+
+
+class ImbalanceSolver:
+    """Batched exact 1X response for one rotor model. Build once (~1 s), query many times."""
+
+    def __init__(self, spec: RotorSpec, matrices=None):
+        self.spec = spec
+        if matrices is None:
+            from .ross_model import rotor_matrices  # ROSS only at build time
+
+            matrices = rotor_matrices(spec)
+        nd = matrices.number_dof
+        n_nodes = matrices.n_nodes
+        lat = np.array([nd * k + d for k in range(n_nodes) for d in _LAT])
+        idx = np.full(nd * n_nodes, -1)
+        idx[lat] = np.arange(lat.size)
+        M = matrices.M[np.ix_(lat, lat)]
+        K = matrices.K[np.ix_(lat, lat)].astype(complex)
+        C = matrices.C[np.ix_(lat, lat)]
+        G = matrices.G[np.ix_(lat, lat)]
+        n = lat.size
+
+        self._loads = spec.bearing_loads()
+        self._bearing_dofs = np.array(
+            [[idx[nd * spec.node_at(b.x, b.name) + d] for d in (0, 1)] for b in spec.bearings]
+        )  # (2 bearings, 2)
+        # Reference stiffness: the mean direct stiffness at mid clearance and mid speed keeps
+        # Z0 well conditioned and the Woodbury correction small.
+        mid_c = np.array([0.5 * sum((spec.ranges[b.clearance_parameter].low, spec.ranges[b.clearance_parameter].high))
+                          for b in spec.bearings])
+        mid_w = max(0.5 * (spec.ranges["speed"].low + spec.ranges["speed"].high), 1.0)
+        k_mid = self._film(np.full((1, 1), mid_w), mid_c[None, None, :])[0, 0]  # (2, 2, 2)
+        self._k_ref = np.array([0.5 * (k_mid[b, 0, 0] + k_mid[b, 1, 1]).real for b in range(2)])
+        for b in range(2):
+            for d in (0, 1):
+                i = self._bearing_dofs[b, d]
+                K[i, i] += self._k_ref[b]
+
+        Mc = M - 1j * G
+        if not C.any():
+            # Undamped shaft: Z0 = K' - w^2 Mc is a linear pencil in w^2; K' v = mu Mc v gives
+            # Z0^-1 = V (mu - w^2)^-1 (Mc V)^-1 at half the size of the general case.
+            mu, V = sla.eig(K, Mc)
+            W = np.linalg.solve(Mc @ V, np.eye(n, dtype=complex))
+            self._quadratic = True
+            self._lam = mu
+        else:
+            # General case: linearise in s = i w with the second block scaled by a typical
+            # frequency sc [rad/s], which balances K (~1e11 N/m) against sc^2 M; unscaled the
+            # decomposition loses ~1e-4 of accuracy, scaled ~1e-10.
+            sc = max(self.spec.ranges["speed"].high, 1.0)
+            Z = np.zeros((n, n), dtype=complex)
+            A0 = np.block([[K, Z], [Z, -(sc**2) * Mc]])
+            A1 = np.block([[C.astype(complex), sc * Mc], [sc * Mc, Z]])
+            lam, V = sla.eig(A0, -A1)
+            W = np.linalg.solve(A1 @ V, np.eye(2 * n, n, dtype=complex))  # (A1 V)^-1 [I; 0]
+            self._quadratic = False
+            self._lam = lam
+        probe_dofs = np.array(
+            [[idx[nd * spec.node_at(p.x, p.name) + d] for d in (0, 1)] for p in spec.probes]
+        )  # (n_probes, 2)
+        ang = np.array([p.angle for p in spec.probes])
+        # Output rows (in modal coordinates): probe directions, then the 4 bearing DOF.
+        Vt = V[:n]
+        self._V_out = np.concatenate(
+            [np.cos(ang)[:, None] * Vt[probe_dofs[:, 0]] + np.sin(ang)[:, None] * Vt[probe_dofs[:, 1]],
+             Vt[self._bearing_dofs.ravel()]]
+        )  # (n_probes + 4, 2n)
+        self._W = W  # columns: lateral DOF
+        self._W_b = W[:, self._bearing_dofs.ravel()]  # (modes, 4)
+        self.n_probes = len(spec.probes)
+
+        # Element data for consistent loads.
+        xs = np.array(spec.nodes_x)
+        self._nodes_x = xs
+        self._elem_len = np.diff(xs)
+        self._phi = np.asarray(matrices.phi, dtype=float)
+        lat_of = lambda node, d: idx[nd * node + d]  # noqa: E731
+        ne = xs.size - 1
+        # DOF of each element for x-direction [x0, beta0, x1, beta1] and y [y0, alpha0, y1, alpha1].
+        self._edofs_x = np.array([[lat_of(e, 0), lat_of(e, 4), lat_of(e + 1, 0), lat_of(e + 1, 4)] for e in range(ne)])
+        self._edofs_y = np.array([[lat_of(e, 1), lat_of(e, 3), lat_of(e + 1, 1), lat_of(e + 1, 3)] for e in range(ne)])
+
+    # --- pieces ----------------------------------------------------------------------------
+    def _film(self, speed: np.ndarray, clearance: np.ndarray) -> np.ndarray:
+        """Oil-film dynamic stiffness, complex (..., 2 bearings, 2, 2), N/m; speed > 0."""
+        out = []
+        for b, brg in enumerate(self.spec.bearings):
+            out.append(
+                journal_bearing.dynamic_stiffness(
+                    speed, clearance[..., b], self._loads[brg.name], brg.length, brg.journal_diameter,
+                    brg.oil_viscosity,
+                )
+            )
+        return np.stack(out, axis=-3)
+
+    def load_vectors(self, location: np.ndarray) -> np.ndarray:
+        """Modal force coordinates g = W f of a unit (1 kg m, w = 1) imbalance, (n, modes) complex.
+
+        Unit imbalance at phase 0: F_x = 1, F_y = -i (ROSS's convention), distributed with
+        the consistent loads of the element containing each location [m].
+        """
+        location = np.asarray(location, dtype=float)
+        e = np.clip(np.searchsorted(self._nodes_x, location, side="right") - 1, 0, self._elem_len.size - 1)
+        xi = (location - self._nodes_x[e]) / self._elem_len[e]
+        N = shape_function_loads(xi, self._elem_len[e], self._phi[e])  # (n, 4)
+        # y-direction rotation alpha has dy/dz = -alpha in ROSS, so the rotational weights flip sign.
+        Ny = N * np.array([1.0, -1.0, 1.0, -1.0])
+        Wt = self._W.T  # (lateral DOF, 2n)
+        g = np.einsum("nk,nkm->nm", N, Wt[self._edofs_x[e]])
+        return g - 1j * np.einsum("nk,nkm->nm", Ny, Wt[self._edofs_y[e]])
+
+    def _resolvent(self, w: np.ndarray) -> np.ndarray:
+        """Modal resolvent diag(Z0(w)^-1) in modal coordinates, (..., modes) complex."""
+        if self._quadratic:
+            return 1.0 / (self._lam - (w * w)[..., None])
+        return 1.0 / (1j * w[..., None] - self._lam)
+
+    # --- public ----------------------------------------------------------------------------
+    def response(self, params: np.ndarray, speeds: np.ndarray, *, check: bool = True,
+                 chunk: int = 4096) -> Response:
+        """Complex 1X probe response for every parameter set at every speed.
+
+        params: (n, 4) [magnitude kg m, location m, c_left m, c_right m]; speeds: (s,) rad/s.
+        Returns a :class:`Response` with complex_m (n, s, n_probes), metres.
+        """
+        params = np.atleast_2d(np.asarray(params, dtype=float))
+        speeds = np.atleast_1d(np.asarray(speeds, dtype=float))
+        if check:
+            validate_inputs(self.spec, params, speeds)
+        out = np.empty((params.shape[0], speeds.size, self.n_probes), dtype=complex)
+        for a in range(0, params.shape[0], chunk):
+            out[a : a + chunk] = self._response_shared(params[a : a + chunk], speeds)
+        return Response(out)
+
+    def response_pointwise(self, params: np.ndarray, speed: np.ndarray, *, check: bool = True,
+                           chunk: int = 16384) -> Response:
+        """Response of point i at its own speed[i] [rad/s]: complex_m (n, 1, n_probes), metres."""
+        params = np.atleast_2d(np.asarray(params, dtype=float))
+        speed = np.asarray(speed, dtype=float).ravel()
+        if speed.size != params.shape[0]:
+            raise ValueError(f"need one speed per parameter set, got {speed.size} for {params.shape[0]}")
+        if check:
+            validate_inputs(self.spec, params, speed)
+        out = np.empty((params.shape[0], 1, self.n_probes), dtype=complex)
+        for a in range(0, params.shape[0], chunk):
+            p, w = params[a : a + chunk], speed[a : a + chunk]
+            out[a : a + chunk, 0] = self._solve(p, w[:, None], self.load_vectors(p[:, 1]))[:, 0]
+        return Response(out)
+
+    def _response_shared(self, params: np.ndarray, speeds: np.ndarray) -> np.ndarray:
+        g = self.load_vectors(params[:, 1])  # (n, 2n)
+        w = np.broadcast_to(speeds[None, :], (params.shape[0], speeds.size))
+        return self._solve(params, w, g)
+
+    def _solve(self, params: np.ndarray, w: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """Core: params (n, 4), w (n, s) rad/s, g (n, 2n) -> (n, s, n_probes) complex, m."""
+        n, s = w.shape
+        live = w > 0  # the unbalance force ~ w^2 vanishes at standstill
+        w_safe = np.where(live, w, 1.0)
+        E = self._resolvent(w_safe)  # (n, s, modes)
+        h = np.einsum("nsk,nk,rk->nsr", E, g, self._V_out, optimize=True)  # (n, s, P+4)
+        A = np.einsum("ik,nsk,kj->nsij", self._V_out[self.n_probes:], E, self._W_b, optimize=True)  # (n,s,4,4)
+        HB = np.einsum("pk,nsk,kj->nspj", self._V_out[: self.n_probes], E, self._W_b, optimize=True)
+        film = self._film(w_safe, params[:, None, 2:4])  # (n, s, 2, 2, 2)
+        D = np.zeros((n, s, 4, 4), dtype=complex)
+        for b in range(2):
+            D[:, :, 2 * b : 2 * b + 2, 2 * b : 2 * b + 2] = film[:, :, b] - self._k_ref[b] * np.eye(2)
+        hb = h[..., self.n_probes:]
+        rhs = np.einsum("nsij,nsj->nsi", D, hb)
+        corr = np.linalg.solve(np.eye(4) + D @ A, rhs[..., None])[..., 0]
+        q = h[..., : self.n_probes] - np.einsum("nspj,nsj->nsp", HB, corr)
+        scale = params[:, 0][:, None] * w_safe**2 * live  # magnitude [kg m] * w^2
+        return q * scale[..., None]
