@@ -35,6 +35,7 @@ __all__ = [
     "rotor_matrices",
     "ross_bearing_coefficients",
     "ross_unbalance_response",
+    "ross_table_response",
     "ross_modal",
     "ross_campbell",
 ]
@@ -192,19 +193,41 @@ def ross_unbalance_response(
             continue  # unbalance force ~ w^2: zero response (ROSS tables cannot hold w = 0)
         built = build_rotor(spec, c_left, c_right, [w], split_at=split_at)
         rotor, n_force = built if split_at is not None else (built, node)
-        nd = rotor.number_dof
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             res = rotor.run_unbalance_response(n_force, magnitude, 0.0, frequency=[w])
-        shift = 1 if split_at is not None else 0
-        for j, p in enumerate(spec.probes):
-            n = spec.node_at(p.x, p.name)
-            n = n + shift if split_at is not None and n >= n_force else n
-            x = res.forced_resp[nd * n + 0, 0]
-            y = res.forced_resp[nd * n + 1, 0]
-            out[i, j] = x * np.cos(p.angle) + y * np.sin(p.angle)
+        out[i] = _probe_phasors(spec, rotor, res.forced_resp, n_force if split_at is not None else None)[0]
         del res, rotor, built
         gc.collect()  # ROSS keeps hundreds of MB per response alive otherwise
+    return out
+
+
+def _probe_phasors(spec: RotorSpec, rotor, forced_resp: np.ndarray, shift_from: int | None = None) -> np.ndarray:
+    """Probe-direction phasors (n_freq, n_probes) from ROSS's full forced response."""
+    nd = rotor.number_dof
+    out = np.zeros((forced_resp.shape[1], len(spec.probes)), dtype=complex)
+    for j, p in enumerate(spec.probes):
+        n = spec.node_at(p.x, p.name)
+        if shift_from is not None and n >= shift_from:
+            n += 1
+        out[:, j] = forced_resp[nd * n] * np.cos(p.angle) + forced_resp[nd * n + 1] * np.sin(p.angle)
+    return out
+
+
+def ross_table_response(spec: RotorSpec, magnitude: float, node: int, c_left: float, c_right: float,
+                        speeds: np.ndarray) -> np.ndarray:
+    """ROSS's ordinary use: one rotor, bearing tables at all `speeds` [rad/s, > 0], one call.
+
+    The coefficients then come from ROSS's smoothing spline, not the analytic model, so this
+    differs from the exact response; it is here to time and measure that. (n_speeds, n_probes).
+    """
+    rotor = build_rotor(spec, c_left, c_right, speeds)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = rotor.run_unbalance_response(node, magnitude, 0.0, frequency=np.asarray(speeds, dtype=float))
+    out = _probe_phasors(spec, rotor, res.forced_resp)
+    del res, rotor
+    gc.collect()
     return out
 
 

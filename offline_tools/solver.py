@@ -114,6 +114,7 @@ class ImbalanceSolver:
         C = matrices.C[np.ix_(lat, lat)]
         G = matrices.G[np.ix_(lat, lat)]
         n = lat.size
+        self.lateral = {"M": M, "K": K.real.copy(), "C": C, "G": G}  # shaft + disks, lateral DOF only
 
         self._loads = spec.bearing_loads()
         self._bearing_dofs = np.array(
@@ -121,8 +122,7 @@ class ImbalanceSolver:
         )  # (2 bearings, 2)
         # Reference stiffness: the mean direct stiffness at mid clearance and mid speed keeps
         # Z0 well conditioned and the Woodbury correction small.
-        mid_c = np.array([0.5 * sum((spec.ranges[b.clearance_parameter].low, spec.ranges[b.clearance_parameter].high))
-                          for b in spec.bearings])
+        mid_c = np.array([0.5 * (spec.ranges[c].low + spec.ranges[c].high) for c in ("c_left", "c_right")])
         mid_w = max(0.5 * (spec.ranges["speed"].low + spec.ranges["speed"].high), 1.0)
         k_mid = self._film(np.full((1, 1), mid_w), mid_c[None, None, :])[0, 0]  # (2, 2, 2)
         self._k_ref = np.array([0.5 * (k_mid[b, 0, 0] + k_mid[b, 1, 1]).real for b in range(2)])
@@ -177,13 +177,35 @@ class ImbalanceSolver:
         self._edofs_y = np.array([[lat_of(e, 1), lat_of(e, 3), lat_of(e + 1, 1), lat_of(e + 1, 3)] for e in range(ne)])
 
     # --- pieces ----------------------------------------------------------------------------
+    @property
+    def bearing_dofs(self) -> np.ndarray:
+        """(2 bearings, 2) indices of the bearing x, y DOF among the lateral DOF."""
+        return self._bearing_dofs
+
+    def film_coefficients(self, speed: float, c_left: float, c_right: float) -> tuple[np.ndarray, np.ndarray]:
+        """Oil-film stiffness [N/m] and damping [N s/m] of both bearings, each (2, 2, 2), speed > 0 rad/s."""
+        clear = {"c_left": c_left, "c_right": c_right}
+        ks, cs = [], []
+        for brg in self.spec.bearings:
+            k, c = journal_bearing.dynamic_coefficients(
+                speed, clear[brg.clearance_parameter], self._loads[brg.name], brg.length,
+                brg.journal_diameter, brg.oil_viscosity,
+            )
+            ks.append(k)
+            cs.append(c)
+        return np.stack(ks), np.stack(cs)
+
     def _film(self, speed: np.ndarray, clearance: np.ndarray) -> np.ndarray:
-        """Oil-film dynamic stiffness, complex (..., 2 bearings, 2, 2), N/m; speed > 0."""
+        """Oil-film dynamic stiffness, complex (..., 2 bearings, 2, 2), N/m; speed > 0 rad/s.
+
+        clearance: (..., 2) [c_left, c_right] m; bearings in axial order.
+        """
         out = []
         for b, brg in enumerate(self.spec.bearings):
             out.append(
                 journal_bearing.dynamic_stiffness(
-                    speed, clearance[..., b], self._loads[brg.name], brg.length, brg.journal_diameter,
+                    speed, clearance[..., ("c_left", "c_right").index(brg.clearance_parameter)],
+                    self._loads[brg.name], brg.length, brg.journal_diameter,
                     brg.oil_viscosity,
                 )
             )
@@ -213,40 +235,27 @@ class ImbalanceSolver:
 
     # --- public ----------------------------------------------------------------------------
     def response(self, params: np.ndarray, speeds: np.ndarray, *, check: bool = True,
-                 chunk: int = 4096) -> Response:
-        """Complex 1X probe response for every parameter set at every speed.
+                 chunk: int = 2048) -> Response:
+        """Complex 1X probe response for every parameter set at its speeds.
 
-        params: (n, 4) [magnitude kg m, location m, c_left m, c_right m]; speeds: (s,) rad/s.
+        params: (n, 4) [magnitude kg m, location m, c_left m, c_right m].
+        speeds: (s,) rad/s shared by all parameter sets, or (n, s) one run-up per set.
         Returns a :class:`Response` with complex_m (n, s, n_probes), metres.
         """
         params = np.atleast_2d(np.asarray(params, dtype=float))
-        speeds = np.atleast_1d(np.asarray(speeds, dtype=float))
+        speeds = np.asarray(speeds, dtype=float)
+        n = params.shape[0]
+        if speeds.ndim <= 1:
+            speeds = np.broadcast_to(np.atleast_1d(speeds)[None, :], (n, np.atleast_1d(speeds).size))
+        elif speeds.shape[0] != n:
+            raise ValueError(f"speeds has {speeds.shape[0]} rows for {n} parameter sets")
         if check:
             validate_inputs(self.spec, params, speeds)
-        out = np.empty((params.shape[0], speeds.size, self.n_probes), dtype=complex)
-        for a in range(0, params.shape[0], chunk):
-            out[a : a + chunk] = self._response_shared(params[a : a + chunk], speeds)
+        out = np.empty((n, speeds.shape[1], self.n_probes), dtype=complex)
+        for a in range(0, n, chunk):
+            p = params[a : a + chunk]
+            out[a : a + chunk] = self._solve(p, speeds[a : a + chunk], self.load_vectors(p[:, 1]))
         return Response(out)
-
-    def response_pointwise(self, params: np.ndarray, speed: np.ndarray, *, check: bool = True,
-                           chunk: int = 16384) -> Response:
-        """Response of point i at its own speed[i] [rad/s]: complex_m (n, 1, n_probes), metres."""
-        params = np.atleast_2d(np.asarray(params, dtype=float))
-        speed = np.asarray(speed, dtype=float).ravel()
-        if speed.size != params.shape[0]:
-            raise ValueError(f"need one speed per parameter set, got {speed.size} for {params.shape[0]}")
-        if check:
-            validate_inputs(self.spec, params, speed)
-        out = np.empty((params.shape[0], 1, self.n_probes), dtype=complex)
-        for a in range(0, params.shape[0], chunk):
-            p, w = params[a : a + chunk], speed[a : a + chunk]
-            out[a : a + chunk, 0] = self._solve(p, w[:, None], self.load_vectors(p[:, 1]))[:, 0]
-        return Response(out)
-
-    def _response_shared(self, params: np.ndarray, speeds: np.ndarray) -> np.ndarray:
-        g = self.load_vectors(params[:, 1])  # (n, 2n)
-        w = np.broadcast_to(speeds[None, :], (params.shape[0], speeds.size))
-        return self._solve(params, w, g)
 
     def _solve(self, params: np.ndarray, w: np.ndarray, g: np.ndarray) -> np.ndarray:
         """Core: params (n, 4), w (n, s) rad/s, g (n, 2n) -> (n, s, n_probes) complex, m."""
