@@ -13,7 +13,6 @@ import numpy as np
 
 from .errors import (
     CrcError,
-    DecodeError,
     MalformedFrame,
     OversizeFrame,
     TruncatedFrame,
@@ -27,6 +26,7 @@ from .spec import (
     COMMON_HEADER,
     COMMON_HEADER_SIZE,
     CRC_SIZE,
+    DERIVED_FLAGS,
     MAX_CHANNELS,
     MAX_FRAME_BYTES,
     MAX_KEYPHASOR_EDGES,
@@ -36,7 +36,6 @@ from .spec import (
     STATUS_SIZE,
     SUMMARY_FIXED_SIZE,
     SUMMARY_HEADER,
-    DERIVED_FLAGS,
     Flag,
     FrameType,
     accel_block_size,
@@ -110,9 +109,7 @@ def _encode_status(s: Status) -> bytes:
     buf = bytearray(STATUS_SIZE)
     COMMON_HEADER.pack_into(buf, 0, PROTOCOL_VERSION, FrameType.STATUS, s.flags, STATUS_SIZE, s.seq, s.timestamp_us)
     major, minor, patch = s.firmware_version
-    STATUS_BODY.pack_into(
-        buf, COMMON_HEADER_SIZE, s.health, 0, s.error_bits, s.dropped_samples, major, minor, patch
-    )
+    STATUS_BODY.pack_into(buf, COMMON_HEADER_SIZE, s.health, 0, s.error_bits, s.dropped_samples, major, minor, patch)
     return _finish(buf)
 
 
@@ -128,6 +125,8 @@ def encode_frame(frame: Frame) -> bytes:
 
 
 def _decode_accel(data: bytes, flags: int, length: int, seq: int, ts: int) -> AccelBlock:
+    if length < ACCEL_FIXED_SIZE + CRC_SIZE:
+        raise MalformedFrame(f"{length} bytes is too short for a block header", size=length)
     c, reserved, e, n, rate, speed = ACCEL_HEADER.unpack_from(data, COMMON_HEADER_SIZE)
     if reserved:
         raise MalformedFrame("reserved byte is not 0", size=length)
@@ -162,6 +161,8 @@ def _decode_accel(data: bytes, flags: int, length: int, seq: int, ts: int) -> Ac
 
 
 def _decode_summary(data: bytes, flags: int, length: int, seq: int, ts: int) -> Summary1X:
+    if length < SUMMARY_FIXED_SIZE + CRC_SIZE:
+        raise MalformedFrame(f"{length} bytes is too short for a summary header", size=length)
     c, r1, r2, speed = SUMMARY_HEADER.unpack_from(data, COMMON_HEADER_SIZE)
     if r1 or r2:
         raise MalformedFrame("reserved field is not 0", size=length)

@@ -30,6 +30,7 @@ _U16 = 0xFFFF
 _U32 = 0xFFFF_FFFF
 _U64 = 0xFFFF_FFFF_FFFF_FFFF
 _PHASE_STEP_RAD = 2.0 * math.pi / PHASE_STEPS
+_F32_MAX = float(np.finfo(np.float32).max)
 
 
 def _uint(name: str, value: Any, limit: int) -> int:
@@ -44,11 +45,15 @@ def _uint(name: str, value: Any, limit: int) -> int:
 
 def _f32(name: str, value: Any, *, positive: bool = False) -> float:
     try:
-        v = float(np.float32(value))
+        v = float(value)
     except (TypeError, ValueError) as err:
         raise ValueError(f"{name} must be a number") from err
-    if not math.isfinite(v) or (positive and v <= 0.0):
-        raise ValueError(f"{name}={value!r} must be finite" + (" and > 0" if positive else ""))
+    # check before the cast: float32(1e39) would be inf, with a numpy overflow warning
+    if not math.isfinite(v) or abs(v) > _F32_MAX or (positive and v <= 0.0):
+        raise ValueError(f"{name}={value!r} must be a finite float32" + (" > 0" if positive else ""))
+    v = float(np.float32(v))
+    if positive and v == 0.0:  # a positive value below float32's smallest subnormal
+        raise ValueError(f"{name}={value!r} rounds to 0 in float32")
     return v
 
 
@@ -58,12 +63,14 @@ def _readonly(a: np.ndarray, dtype: np.dtype | type, name: str, ndim: int) -> np
     if arr.ndim != ndim:
         raise ValueError(f"{name} must be {ndim}-D, got shape {arr.shape}")
     if arr.dtype != dtype or not arr.flags.c_contiguous or arr.flags.writeable:
-        if arr.dtype.kind not in "iuf" or (np.dtype(dtype).kind != "f" and arr.dtype.kind == "f"):
+        if arr.size and (arr.dtype.kind not in "iuf" or (np.dtype(dtype).kind != "f" and arr.dtype.kind == "f")):
             raise ValueError(f"{name} must be {np.dtype(dtype).name}, got {arr.dtype}")
         if np.dtype(dtype).kind in "iu" and arr.size:
             info = np.iinfo(dtype)
             if arr.min() < info.min or arr.max() > info.max:
                 raise ValueError(f"{name} has values outside {np.dtype(dtype).name}")
+        elif arr.size and np.any(np.abs(arr) > np.finfo(dtype).max):  # would overflow to inf
+            raise ValueError(f"{name} has values outside {np.dtype(dtype).name}")
         arr = np.array(arr, dtype=dtype, order="C")  # a private copy the caller cannot change
         arr.flags.writeable = False
     return arr
@@ -219,7 +226,12 @@ class Summary1X(_FrameEq):
         flags: int = 0,
     ) -> Summary1X:
         """Build from the wire's u16 phase steps (2 pi / 65536 rad each)."""
-        phase = None if phase_steps is None else np.asarray(phase_steps, dtype=np.float64) * _PHASE_STEP_RAD
+        phase = None
+        if phase_steps is not None:
+            steps = np.asarray(phase_steps)
+            if steps.size and (steps.dtype.kind not in "iu" or steps.min() < 0 or steps.max() >= PHASE_STEPS):
+                raise ValueError(f"phase_steps must be integers in 0..{PHASE_STEPS - 1}")
+            phase = steps.astype(np.float64) * _PHASE_STEP_RAD
         return cls(seq, timestamp_us, amplitude, phase, speed_rad_s, flags)
 
     @property

@@ -162,12 +162,12 @@ def required_baud(
     """Serial bit rate (baud) needed to carry accelerometer blocks, worst case.
 
     ``frames_per_s`` defaults to continuous streaming (sample_rate / samples_per_channel).
-    The keyphasor edge count is the most revolutions a block can hold at ``max_speed_rad_s``
-    (plus one).  ``bits_per_byte`` = 10 for 8N1 (start + 8 data + stop).
+    The keyphasor edge count is the most edges a block can hold at ``max_speed_rad_s``:
+    floor(block duration / revolution period) + 1.  ``bits_per_byte`` = 10 for 8N1 (start + 8 data + stop).
     """
     if frames_per_s is None:
         frames_per_s = sample_rate_hz / samples_per_channel
     block_s = samples_per_channel / sample_rate_hz
-    edges = min(MAX_KEYPHASOR_EDGES, math.ceil(block_s * max_speed_rad_s / (2 * math.pi)) + 1)
+    edges = min(MAX_KEYPHASOR_EDGES, math.floor(block_s * max_speed_rad_s / (2 * math.pi)) + 1)
     frame = accel_block_size(channels, samples_per_channel, edges)
     return wire_size_max(frame) * frames_per_s * bits_per_byte

@@ -33,7 +33,15 @@ from .frames import AccelBlock, Frame, Status, Summary1X
 from .framing import frame_to_wire
 from .spec import Flag, Health, StatusError
 
-__all__ = ["VECTOR_DIR", "Vector", "build_vectors", "format_vec", "parse_vec", "load_vectors", "write_vectors"]
+__all__ = [
+    "VECTOR_DIR",
+    "Vector",
+    "build_vectors",
+    "format_vec",
+    "parse_vec",
+    "load_vectors",
+    "write_vectors",
+]
 
 VECTOR_DIR = Path(__file__).with_name("vectors")
 _TYPES = {AccelBlock: "accel_block", Summary1X: "summary_1x", Status: "status"}
@@ -63,7 +71,9 @@ def _xorshift(seed: int) -> Iterator[int]:
 
 def _samples(n: int, channels: int, seed: int) -> np.ndarray:
     rnd = _xorshift(seed)
-    rows = [[((i * (4093 + 97 * c)) % 4000) - 2000 + (next(rnd) & 0x1FF) - 256 for c in range(channels)] for i in range(n)]
+    rows = [
+        [((i * (4093 + 97 * c)) % 4000) - 2000 + (next(rnd) & 0x1FF) - 256 for c in range(channels)] for i in range(n)
+    ]
     a = np.array(rows, dtype=np.int64)
     if n >= 8:  # the extremes and the bytes COBS must escape
         a[1], a[2], a[3] = 32767, -32768, 0
@@ -83,19 +93,34 @@ def build_vectors() -> list[tuple[str, Frame | bytes, int | None, ErrorKind | No
     )
     wrap = AccelBlock(0xFFFF_FFFF, 2**64 - 1, 25600.0, [0.5], _samples(16, 1, 2))
     four = AccelBlock(
-        7, 0, 10240.0, [0.01, 0.02, 0.04, 0.08], _samples(254, 4, 3), 12.5, np.zeros(0, np.uint32),
+        7,
+        0,
+        10240.0,
+        [0.01, 0.02, 0.04, 0.08],
+        _samples(254, 4, 3),
+        12.5,
+        np.zeros(0, np.uint32),
         int(Flag.CLIPPED),
     )
     sum2 = Summary1X.from_phase_steps(1000, 5_000_000, [0.25, 1.5], [0, 65535], 314.159271, 0)
     sum1 = Summary1X(0, 2**48 - 1, [0.0])
     sum8 = Summary1X(
-        0xFFFF_FFFF, 123_456_789, [0.1 * (i + 1) for i in range(8)], [0.5 * i for i in range(8)], 4000.0,
+        0xFFFF_FFFF,
+        123_456_789,
+        [0.1 * (i + 1) for i in range(8)],
+        [0.5 * i for i in range(8)],
+        4000.0,
         int(Flag.CLIPPED | Flag.TIME_SYNCED),
     )
     st_ok = Status(1, 10_000_000, Health.OK, 0, 0, (1, 2, 3), int(Flag.TIME_SYNCED))
     st_fault = Status(
-        0xFFFF_FFFE, 2**48 - 2, Health.FAULT, int(StatusError.ADC_OVERRUN | StatusError.SELF_TEST_FAILED),
-        0xFFFF_FFFF, (255, 255, 65535), 0x0080,
+        0xFFFF_FFFE,
+        2**48 - 2,
+        Health.FAULT,
+        int(StatusError.ADC_OVERRUN | StatusError.SELF_TEST_FAILED),
+        0xFFFF_FFFF,
+        (255, 255, 65535),
+        0x0080,
     )
     ok = encode_frame(st_ok)
 
@@ -145,8 +170,12 @@ def format_vec(name: str, item: Frame | bytes, node_id: int | None, error: Error
     if isinstance(item, bytes):
         lines += ["type invalid", f"expect_error {error.value if error else ''}", "end", ""]
         return "\n".join(lines)
-    lines += [f"type {_TYPES[type(item)]}", f"seq {item.seq}", f"timestamp_us {item.timestamp_us}",
-              f"flags 0x{item.flags:04x}"]
+    lines += [
+        f"type {_TYPES[type(item)]}",
+        f"seq {item.seq}",
+        f"timestamp_us {item.timestamp_us}",
+        f"flags 0x{item.flags:04x}",
+    ]
     if node_id is not None:
         lines.append(f"node_id {node_id}")
     if isinstance(item, AccelBlock):
@@ -156,18 +185,22 @@ def format_vec(name: str, item: Frame | bytes, node_id: int | None, error: Error
         e = item.keyphasor_ns
         lines.append("keyphasor_ns none" if e is None else f"keyphasor_ns {e.size}")
         if e is not None:
-            lines += [" ".join(str(int(v)) for v in e[i:i + 8]) for i in range(0, e.size, 8)]
+            lines += [" ".join(str(int(v)) for v in e[i : i + 8]) for i in range(0, e.size, 8)]
         lines.append(f"samples {item.samples_per_channel} {item.channels}")
         flat = item.samples.reshape(-1)
-        lines += [" ".join(str(int(v)) for v in flat[i:i + 16]) for i in range(0, flat.size, 16)]
+        lines += [" ".join(str(int(v)) for v in flat[i : i + 16]) for i in range(0, flat.size, 16)]
     elif isinstance(item, Summary1X):
         lines.append(f"speed_rad_s {'none' if item.speed_rad_s is None else _f(item.speed_rad_s)}")
         lines.append(f"amplitude {item.channels} " + " ".join(_f(v) for v in item.amplitude))
         steps = item.phase_steps
         lines.append("phase_steps none" if steps is None else f"phase_steps {steps.size} " + " ".join(map(str, steps)))
     else:
-        lines += [f"health {int(item.health)}", f"error_bits 0x{item.error_bits:04x}",
-                  f"dropped_samples {item.dropped_samples}", "firmware_version " + " ".join(map(str, item.firmware_version))]
+        lines += [
+            f"health {int(item.health)}",
+            f"error_bits 0x{item.error_bits:04x}",
+            f"dropped_samples {item.dropped_samples}",
+            "firmware_version " + " ".join(map(str, item.firmware_version)),
+        ]
     lines += ["end", ""]
     return "\n".join(lines)
 
@@ -212,19 +245,36 @@ def parse_vec(text: str) -> tuple[str, Frame | None, int | None, ErrorKind | Non
         samples = np.array([int(v) for v in kv["samples"][2:]], dtype=np.int16).reshape(n, c)
         kp = None if kv["keyphasor_ns"][0] == "none" else np.array([int(v) for v in arr("keyphasor_ns")], np.uint32)
         frame: Frame = AccelBlock(
-            i("seq"), i("timestamp_us"), float.fromhex(kv["sample_rate_hz"][0]),
-            [float.fromhex(v) for v in arr("scale")], samples, opt_f("speed_rad_s"), kp, i("flags"),
+            i("seq"),
+            i("timestamp_us"),
+            float.fromhex(kv["sample_rate_hz"][0]),
+            [float.fromhex(v) for v in arr("scale")],
+            samples,
+            opt_f("speed_rad_s"),
+            kp,
+            i("flags"),
         )
     elif kind == "summary_1x":
         steps = None if kv["phase_steps"][0] == "none" else [int(v) for v in arr("phase_steps")]
         frame = Summary1X.from_phase_steps(
-            i("seq"), i("timestamp_us"), [float.fromhex(v) for v in arr("amplitude")], steps,
-            opt_f("speed_rad_s"), i("flags"),
+            i("seq"),
+            i("timestamp_us"),
+            [float.fromhex(v) for v in arr("amplitude")],
+            steps,
+            opt_f("speed_rad_s"),
+            i("flags"),
         )
     elif kind == "status":
         fw = tuple(int(v) for v in kv["firmware_version"])
-        frame = Status(i("seq"), i("timestamp_us"), Health(i("health")), i("error_bits"), i("dropped_samples"),
-                       (fw[0], fw[1], fw[2]), i("flags"))
+        frame = Status(
+            i("seq"),
+            i("timestamp_us"),
+            Health(i("health")),
+            i("error_bits"),
+            i("dropped_samples"),
+            (fw[0], fw[1], fw[2]),
+            i("flags"),
+        )
     else:
         raise ValueError(f"unknown vector type {kind!r}")
     return name, frame, node, None
@@ -266,13 +316,22 @@ def load_vectors(directory: Path = VECTOR_DIR) -> list[Vector]:
     for vec in sorted(directory.glob("*.vec")):
         name, frame, node, error = parse_vec(vec.read_text())
 
-        def read(ext: str) -> bytes | None:
+        def read(ext: str, vec: Path = vec) -> bytes | None:
             p = vec.with_suffix(ext)
             return p.read_bytes() if p.exists() else None
 
         can_text = read(".can")
-        out.append(Vector(name, frame, node, read(".frame"), read(".wire"),
-                          None if can_text is None else _parse_can(can_text.decode()), error))
+        out.append(
+            Vector(
+                name,
+                frame,
+                node,
+                read(".frame"),
+                read(".wire"),
+                None if can_text is None else _parse_can(can_text.decode()),
+                error,
+            )
+        )
     return out
 
 

@@ -1,0 +1,218 @@
+"""Property tests (hypothesis): round trips, arbitrary bytes, stream chunking, classic CAN."""
+
+from __future__ import annotations
+
+import struct
+import zlib
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from firmware_protocol import (
+    AccelBlock,
+    ClassicCanAssembler,
+    DecodeError,
+    Health,
+    NodeFrame,
+    Status,
+    StreamDecoder,
+    Summary1X,
+    decode_frame,
+    encode_frame,
+    encode_wire,
+    frame_to_can,
+)
+from firmware_protocol.spec import COMMON_HEADER, MAX_CHANNELS
+
+SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+u32 = st.integers(0, 2**32 - 1)
+u64 = st.integers(0, 2**64 - 1)
+u16 = st.integers(0, 0xFFFF)
+extra_flags = st.integers(0, 0xFFFF).map(lambda f: f & ~0x3)
+f32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
+pos_f32 = st.floats(min_value=2.0**-100, max_value=2.0**100, width=32)
+
+
+@st.composite
+def accel_blocks(draw: st.DrawFn, max_samples: int = 48) -> AccelBlock:
+    c = draw(st.integers(1, MAX_CHANNELS))
+    n = draw(st.integers(1, max_samples))
+    edges = draw(st.none() | st.lists(u32, unique=True, max_size=12).map(sorted))
+    return AccelBlock(
+        seq=draw(u32),
+        timestamp_us=draw(u64),
+        sample_rate_hz=draw(pos_f32),
+        scale=draw(arrays(np.float32, c, elements=pos_f32)),
+        samples=draw(arrays(np.int16, (n, c))),
+        speed_rad_s=draw(st.none() | f32),
+        keyphasor_ns=None if edges is None else np.array(edges, dtype=np.uint32),
+        flags=draw(extra_flags),
+    )
+
+
+@st.composite
+def summaries(
+    draw: st.DrawFn, ts: st.SearchStrategy[int] = u64, flags: st.SearchStrategy[int] = extra_flags
+) -> Summary1X:
+    c = draw(st.integers(1, MAX_CHANNELS))
+    phase = draw(st.none() | arrays(np.float64, c, elements=st.floats(-50, 50)))
+    amp = draw(arrays(np.float32, c, elements=st.floats(0, 1e6, width=32)))
+    return Summary1X(draw(u32), draw(ts), amp, phase, draw(st.none() | f32), draw(flags))
+
+
+@st.composite
+def statuses(draw: st.DrawFn, ts: st.SearchStrategy[int] = u64, flags: st.SearchStrategy[int] = u16) -> Status:
+    fw = (draw(st.integers(0, 255)), draw(st.integers(0, 255)), draw(st.integers(0, 0xFFFF)))
+    return Status(
+        draw(u32),
+        draw(ts),
+        draw(st.sampled_from(Health)),
+        draw(st.integers(0, 0xFFFF)),
+        draw(u32),
+        fw,
+        draw(flags),
+    )
+
+
+frames = st.one_of(accel_blocks(), summaries(), statuses())
+
+
+@SETTINGS
+@given(frames)
+def test_round_trip_is_exact(frame) -> None:
+    raw = encode_frame(frame)
+    back = decode_frame(raw)
+    assert back == frame
+    assert encode_frame(back) == raw
+    assert COMMON_HEADER.unpack_from(raw)[3] == len(raw)  # the length field
+    assert zlib.crc32(raw[:-4]) == int.from_bytes(raw[-4:], "little")
+
+
+@SETTINGS
+@given(st.binary(max_size=400))
+def test_decode_frame_of_any_bytes_raises_only_decode_errors(data: bytes) -> None:
+    try:
+        decode_frame(data)
+    except DecodeError:
+        pass
+
+
+@st.composite
+def crc_valid_frames(draw: st.DrawFn) -> bytes:
+    """Random bodies behind a well-formed header and a correct CRC: drives the field checks."""
+    body = draw(st.binary(max_size=160))
+    n = 20 + len(body) + 4
+    head = COMMON_HEADER.pack(
+        draw(st.sampled_from([1, 1, 1, 2, 0, 255])),
+        draw(st.integers(0, 5)),
+        draw(st.integers(0, 0xFFFF)),
+        draw(st.sampled_from([n, n, n, n - 1, n + 1, 0, 2**32 - 1])),
+        draw(u32),
+        draw(u64),
+    )
+    raw = head + body
+    return raw + struct.pack("<I", zlib.crc32(raw))
+
+
+@SETTINGS
+@given(crc_valid_frames())
+def test_crc_valid_garbage_is_rejected_or_decodes_bijectively(raw: bytes) -> None:
+    try:
+        frame = decode_frame(raw)
+    except DecodeError:
+        return
+    assert encode_frame(frame) == raw  # reserved bytes are checked: one frame, one encoding
+
+
+@SETTINGS
+@given(st.lists(frames, min_size=1, max_size=4), st.lists(st.binary(max_size=40), min_size=5, max_size=5))
+def test_stream_recovers_every_frame_between_junk(fs, junk) -> None:
+    """Junk (ended by a delimiter) before, between and after frames never costs a frame."""
+    stream = b"".join(j + b"\x00" + encode_wire(f) for j, f in zip(junk, fs, strict=False)) + junk[-1]
+    dec = StreamDecoder()
+    out = dec.feed(stream)
+    good = [x for x in out if not isinstance(x, DecodeError)]
+    assert good == fs
+    assert dec.stats.frames == len(fs)
+    assert dec.buffered_bytes <= dec.max_encoded_bytes
+
+
+def _summary(items: list) -> list:
+    return [(type(x).__name__, str(x)) if isinstance(x, DecodeError) else x for x in items]
+
+
+@SETTINGS
+@given(
+    st.lists(st.one_of(frames.map(encode_wire), st.binary(max_size=60)), max_size=6).map(b"".join),
+    st.lists(st.integers(0, 2000), max_size=6),
+)
+def test_stream_result_does_not_depend_on_chunking(stream: bytes, cuts: list[int]) -> None:
+    whole = StreamDecoder().feed(stream)
+    dec = StreamDecoder()
+    pieces: list = []
+    bounds = [0, *sorted(c % (len(stream) + 1) for c in cuts), len(stream)]
+    for a, b in zip(bounds, bounds[1:], strict=False):
+        pieces += dec.feed(memoryview(stream)[a:b])
+    assert _summary(pieces) == _summary(whole)
+
+
+@SETTINGS
+@given(st.binary(max_size=3000), st.integers(8, 200))
+def test_stream_of_any_bytes_never_raises_and_stays_bounded(data: bytes, max_frame: int) -> None:
+    dec = StreamDecoder(max_frame_bytes=max_frame)
+    for i in range(0, len(data), 97):
+        for item in dec.feed(data[i : i + 97]):
+            assert isinstance(item, DecodeError | AccelBlock | Summary1X | Status)
+        assert dec.buffered_bytes <= dec.max_encoded_bytes
+    assert dec.stats.bytes_in == len(data)
+
+
+@SETTINGS
+@given(frames, st.data())
+def test_a_damaged_frame_never_comes_out_as_another_frame(frame, data) -> None:
+    wire = bytearray(encode_wire(frame))
+    for _ in range(data.draw(st.integers(1, 4))):
+        wire[data.draw(st.integers(0, len(wire) - 1))] ^= 1 << data.draw(st.integers(0, 7))
+    for item in StreamDecoder().feed(bytes(wire)):
+        if not isinstance(item, DecodeError):
+            assert encode_frame(item) == encode_frame(frame)
+
+
+can_ts = st.integers(0, 2**48 - 1)
+can_frames = st.one_of(
+    summaries(ts=can_ts, flags=st.integers(0, 0xFF).map(lambda f: f & ~0x3)),
+    statuses(ts=can_ts, flags=st.integers(0, 0xFF)),
+)
+
+
+@SETTINGS
+@given(can_frames, st.integers(0, 15))
+def test_classic_can_round_trip(frame, node) -> None:
+    msgs = frame_to_can(frame, node)
+    assert all(len(m.data) == 8 and m.arbitration_id < 0x800 for m in msgs)
+    asm = ClassicCanAssembler()
+    out = [x for m in msgs for x in asm.feed(m.arbitration_id, m.data)]
+    assert len(out) == 1 and isinstance(out[0], NodeFrame)
+    assert out[0].node_id == node and out[0].frame == frame
+
+
+@SETTINGS
+@given(can_frames, st.lists(st.tuples(st.integers(0, 0x7FF), st.binary(max_size=9)), max_size=12))
+def test_can_assembler_survives_any_messages(frame, noise) -> None:
+    asm = ClassicCanAssembler()
+    for arb, data in noise:
+        for item in asm.feed(arb, data):
+            assert isinstance(item, DecodeError | NodeFrame)
+    # after any noise, a complete train from a fresh node still comes through
+    msgs = frame_to_can(frame, 9)
+    out = [x for m in msgs for x in asm.feed(m.arbitration_id, m.data)]
+    assert isinstance(out[-1], NodeFrame) and out[-1].frame == frame
+
+
+def test_timestamps_beyond_48_bits_do_not_fit_classic_can() -> None:
+    with pytest.raises(ValueError):
+        frame_to_can(Status(0, 2**48, Health.OK), 1)
