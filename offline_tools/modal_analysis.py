@@ -18,8 +18,9 @@ from .solver import ImbalanceSolver
 __all__ = ["damped_modes", "campbell"]
 
 
-def damped_modes(solver: ImbalanceSolver, speed: float, c_left: float, c_right: float,
-                 n_modes: int = 8) -> tuple[np.ndarray, np.ndarray]:
+def damped_modes(
+    solver: ImbalanceSolver, speed: float, c_left: float, c_right: float, n_modes: int = 8
+) -> tuple[np.ndarray, np.ndarray]:
     """Lowest `n_modes` damped natural frequencies wd [rad/s] and their log decrements."""
     lat = solver.lateral
     K = lat["K"].copy()
@@ -39,8 +40,9 @@ def damped_modes(solver: ImbalanceSolver, speed: float, c_left: float, c_right: 
     return lam.imag, -2 * np.pi * lam.real / lam.imag
 
 
-def campbell(solver: ImbalanceSolver, speeds: np.ndarray, c_left: float, c_right: float,
-             n_modes: int = 8) -> tuple[np.ndarray, np.ndarray]:
+def campbell(
+    solver: ImbalanceSolver, speeds: np.ndarray, c_left: float, c_right: float, n_modes: int = 8, progress=None
+) -> tuple[np.ndarray, np.ndarray]:
     """wd [rad/s] and log decrements, each (len(speeds), n_modes)."""
     wd = np.full((len(speeds), n_modes), np.nan)
     ld = np.full_like(wd, np.nan)
@@ -48,4 +50,6 @@ def campbell(solver: ImbalanceSolver, speeds: np.ndarray, c_left: float, c_right
         f, d = damped_modes(solver, float(w), c_left, c_right, n_modes)
         wd[i, : f.size] = f
         ld[i, : d.size] = d
+        if progress is not None:
+            progress(1)
     return wd, ld
