@@ -35,8 +35,9 @@ def random_node_cases(spec: RotorSpec, n: int, rng: np.random.Generator) -> np.n
     )
 
 
-def run_benchmark(spec: RotorSpec, n_cases: int = 20, n_speeds: int = 50, batch: int = 10_000,
-                  seed: int = 2026, progress=None) -> dict:
+def run_benchmark(
+    spec: RotorSpec, n_cases: int = 20, n_speeds: int = 50, batch: int = 10_000, seed: int = 2026, progress=None
+) -> dict:
     """Run the comparison and return the figures (see module docstring)."""
     rng = np.random.default_rng(seed)
     r = spec.ranges["speed"]

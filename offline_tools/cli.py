@@ -1,8 +1,8 @@
 """`offline-tools`: the workstation side, one subcommand per stage.
 
-    offline-tools model      describe a rotor model file; --report writes its docs and figures
-    offline-tools dataset    build the train / test / correction datasets
-    offline-tools bench simulator   ROSS vs our exact solver (JSON on the last stdout line)
+offline-tools model      describe a rotor model file; --report writes its docs and figures
+offline-tools dataset    build the train / test / correction datasets
+offline-tools bench simulator   ROSS vs our exact solver (JSON on the last stdout line)
 """
 
 from __future__ import annotations
@@ -62,8 +62,12 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
         ds = build_dataset(spec, solver, n, args.seed, key, settings, name=name, criticals=criticals, progress=update)
         path = save_dataset(ds, out / f"{name}.npz")
         bar.close()
-        report["sets"][name] = {"path": str(path), "points": len(ds), "simulate_s": ds.meta["wall_time_s"],
-                                "total_s": time.perf_counter() - t0}
+        report["sets"][name] = {
+            "path": str(path),
+            "points": len(ds),
+            "simulate_s": ds.meta["wall_time_s"],
+            "total_s": time.perf_counter() - t0,
+        }
     print(json.dumps(report))
     return 0
 
@@ -82,11 +86,15 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="offline-tools", description="Offline tools: model, datasets, surrogates, calibration.")
+    p = argparse.ArgumentParser(
+        prog="offline-tools", description="Offline tools: model, datasets, surrogates, calibration."
+    )
     sub = p.add_subparsers(dest="command", required=True)
 
     def model_arg(sp):
-        sp.add_argument("--model", default=None, help="rotor model file (TOML); default: the embedded six-stage compressor")
+        sp.add_argument(
+            "--model", default=None, help="rotor model file (TOML); default: the embedded six-stage compressor"
+        )
 
     m = sub.add_parser("model", help="describe a rotor model; --report DIR writes docs and figures")
     model_arg(m)

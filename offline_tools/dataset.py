@@ -67,13 +67,14 @@ def build_dataset(
     n_points: int,
     seed: int,
     spawn_key: int,
-    settings: DesignSettings = DesignSettings(),
+    settings: DesignSettings | None = None,
     name: str = "",
     criticals: np.ndarray | None = None,
     progress=None,
     chunk_queries: int = 200,
 ) -> Dataset:
     """Sample a design and simulate it with the exact solver."""
+    settings = settings or DesignSettings()
     rng = np.random.default_rng(set_seed(seed, spawn_key))
     if criticals is None:
         criticals = peak_response_speeds(solver)
@@ -82,7 +83,9 @@ def build_dataset(
     q, s = speeds.shape
     Yc = np.empty((q, s, len(spec.probes)), dtype=complex)
     for a in range(0, q, chunk_queries):
-        Yc[a : a + chunk_queries] = solver.response(params[a : a + chunk_queries], speeds[a : a + chunk_queries]).complex_m
+        Yc[a : a + chunk_queries] = solver.response(
+            params[a : a + chunk_queries], speeds[a : a + chunk_queries]
+        ).complex_m
         if progress is not None:
             progress(min(chunk_queries, q - a) * s)
     elapsed = time.perf_counter() - t0

@@ -73,13 +73,14 @@ def sample_design(
     n_points: int,
     criticals: np.ndarray,
     rng: np.random.Generator,
-    settings: DesignSettings = DesignSettings(),
+    settings: DesignSettings | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Draw a design of `n_points` points.
 
     Returns (params (q, 4) [kg m, m, m, m], speeds (q, speeds_per_query) rad/s) with
     q = n_points / speeds_per_query queries; `n_points` must be a multiple of it.
     """
+    settings = settings or DesignSettings()
     s = settings.speeds_per_query
     if n_points <= 0 or n_points % s:
         raise ValueError(f"n_points = {n_points} must be a positive multiple of speeds_per_query = {s}")

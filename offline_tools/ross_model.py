@@ -214,8 +214,9 @@ def _probe_phasors(spec: RotorSpec, rotor, forced_resp: np.ndarray, shift_from: 
     return out
 
 
-def ross_table_response(spec: RotorSpec, magnitude: float, node: int, c_left: float, c_right: float,
-                        speeds: np.ndarray) -> np.ndarray:
+def ross_table_response(
+    spec: RotorSpec, magnitude: float, node: int, c_left: float, c_right: float, speeds: np.ndarray
+) -> np.ndarray:
     """ROSS's ordinary use: one rotor, bearing tables at all `speeds` [rad/s, > 0], one call.
 
     The coefficients then come from ROSS's smoothing spline, not the analytic model, so this

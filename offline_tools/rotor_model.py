@@ -395,8 +395,11 @@ def _parse(doc: dict, sha: str, path: str) -> RotorSpec:
         ranges=ranges,
         source_sha256=sha,
         source_path=path,
-        extra={k: v for k, v in doc.items() if k not in {"model", "materials", "shaft", "disks",
-                                                        "bearings", "probes", "ranges"}},
+        extra={
+            k: v
+            for k, v in doc.items()
+            if k not in {"model", "materials", "shaft", "disks", "bearings", "probes", "ranges"}
+        },
     )
     # Positions must sit on nodes: fail at load time, naming the element.
     for d in spec.disks:

@@ -60,7 +60,9 @@ def validate_inputs(spec: RotorSpec, params: np.ndarray, speeds: np.ndarray | No
     """Raise ValueError naming the first parameter that is non-finite or out of its range."""
     params = np.asarray(params, dtype=float)
     if params.ndim != 2 or params.shape[1] != len(PARAMETER_NAMES):
-        raise ValueError(f"params must have shape (n, {len(PARAMETER_NAMES)}) for {PARAMETER_NAMES}, got {params.shape}")
+        raise ValueError(
+            f"params must have shape (n, {len(PARAMETER_NAMES)}) for {PARAMETER_NAMES}, got {params.shape}"
+        )
     for j, name in enumerate(PARAMETER_NAMES):
         _check_column(spec, name, params[:, j])
     if speeds is not None:
@@ -158,8 +160,10 @@ class ImbalanceSolver:
         # Output rows (in modal coordinates): probe directions, then the 4 bearing DOF.
         Vt = V[:n]
         self._V_out = np.concatenate(
-            [np.cos(ang)[:, None] * Vt[probe_dofs[:, 0]] + np.sin(ang)[:, None] * Vt[probe_dofs[:, 1]],
-             Vt[self._bearing_dofs.ravel()]]
+            [
+                np.cos(ang)[:, None] * Vt[probe_dofs[:, 0]] + np.sin(ang)[:, None] * Vt[probe_dofs[:, 1]],
+                Vt[self._bearing_dofs.ravel()],
+            ]
         )  # (n_probes + 4, 2n)
         self._W = W  # columns: lateral DOF
         self._W_b = W[:, self._bearing_dofs.ravel()]  # (modes, 4)
@@ -188,8 +192,12 @@ class ImbalanceSolver:
         ks, cs = [], []
         for brg in self.spec.bearings:
             k, c = journal_bearing.dynamic_coefficients(
-                speed, clear[brg.clearance_parameter], self._loads[brg.name], brg.length,
-                brg.journal_diameter, brg.oil_viscosity,
+                speed,
+                clear[brg.clearance_parameter],
+                self._loads[brg.name],
+                brg.length,
+                brg.journal_diameter,
+                brg.oil_viscosity,
             )
             ks.append(k)
             cs.append(c)
@@ -201,11 +209,14 @@ class ImbalanceSolver:
         clearance: (..., 2) [c_left, c_right] m; bearings in axial order.
         """
         out = []
-        for b, brg in enumerate(self.spec.bearings):
+        for brg in self.spec.bearings:
             out.append(
                 journal_bearing.dynamic_stiffness(
-                    speed, clearance[..., ("c_left", "c_right").index(brg.clearance_parameter)],
-                    self._loads[brg.name], brg.length, brg.journal_diameter,
+                    speed,
+                    clearance[..., ("c_left", "c_right").index(brg.clearance_parameter)],
+                    self._loads[brg.name],
+                    brg.length,
+                    brg.journal_diameter,
                     brg.oil_viscosity,
                 )
             )
@@ -234,8 +245,7 @@ class ImbalanceSolver:
         return 1.0 / (1j * w[..., None] - self._lam)
 
     # --- public ----------------------------------------------------------------------------
-    def response(self, params: np.ndarray, speeds: np.ndarray, *, check: bool = True,
-                 chunk: int = 2048) -> Response:
+    def response(self, params: np.ndarray, speeds: np.ndarray, *, check: bool = True, chunk: int = 2048) -> Response:
         """Complex 1X probe response for every parameter set at its speeds.
 
         params: (n, 4) [magnitude kg m, location m, c_left m, c_right m].
@@ -264,13 +274,13 @@ class ImbalanceSolver:
         w_safe = np.where(live, w, 1.0)
         E = self._resolvent(w_safe)  # (n, s, modes)
         h = np.einsum("nsk,nk,rk->nsr", E, g, self._V_out, optimize=True)  # (n, s, P+4)
-        A = np.einsum("ik,nsk,kj->nsij", self._V_out[self.n_probes:], E, self._W_b, optimize=True)  # (n,s,4,4)
+        A = np.einsum("ik,nsk,kj->nsij", self._V_out[self.n_probes :], E, self._W_b, optimize=True)  # (n,s,4,4)
         HB = np.einsum("pk,nsk,kj->nspj", self._V_out[: self.n_probes], E, self._W_b, optimize=True)
         film = self._film(w_safe, params[:, None, 2:4])  # (n, s, 2, 2, 2)
         D = np.zeros((n, s, 4, 4), dtype=complex)
         for b in range(2):
             D[:, :, 2 * b : 2 * b + 2, 2 * b : 2 * b + 2] = film[:, :, b] - self._k_ref[b] * np.eye(2)
-        hb = h[..., self.n_probes:]
+        hb = h[..., self.n_probes :]
         rhs = np.einsum("nsij,nsj->nsi", D, hb)
         corr = np.linalg.solve(np.eye(4) + D @ A, rhs[..., None])[..., 0]
         q = h[..., : self.n_probes] - np.einsum("nspj,nsj->nsp", HB, corr)

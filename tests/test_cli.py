@@ -12,8 +12,9 @@ from offline_tools.dataset import load_dataset
 
 
 def _run(*args, check=False):
-    return subprocess.run([sys.executable, "-m", "offline_tools.cli", *args], capture_output=True, text=True,
-                          timeout=600, check=check)
+    return subprocess.run(
+        [sys.executable, "-m", "offline_tools.cli", *args], capture_output=True, text=True, timeout=600, check=check
+    )
 
 
 def test_dataset_command_writes_loadable_sets(tmp_path):

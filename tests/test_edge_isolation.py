@@ -12,7 +12,10 @@ FORBIDDEN = ("torch", "scipy", "ross", "gpytorch", "sklearn", "matplotlib")
 def _modules_after(code: str) -> set[str]:
     out = subprocess.run(
         [sys.executable, "-c", code + "\nimport sys, json; print(json.dumps(sorted(sys.modules)))"],
-        capture_output=True, text=True, check=True, timeout=120,
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=120,
     )
     return set(json.loads(out.stdout.strip().splitlines()[-1]))
 

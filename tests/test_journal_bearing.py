@@ -28,8 +28,9 @@ def test_coefficients_equal_ross(spec):
     for c, w in [(5e-5, 1.0), (1e-4, 500.0), (1.5e-4, 4000.0), (7e-5, 2345.6)]:
         ref = ross_bearing_coefficients(spec, c, w, which=1)
         k, d = jb.dynamic_coefficients(w, c, load, b.length, b.journal_diameter, b.oil_viscosity)
-        ours = dict(kxx=k[0, 0], kxy=k[0, 1], kyx=k[1, 0], kyy=k[1, 1],
-                    cxx=d[0, 0], cxy=d[0, 1], cyx=d[1, 0], cyy=d[1, 1])
+        ours = dict(
+            kxx=k[0, 0], kxy=k[0, 1], kyx=k[1, 0], kyy=k[1, 1], cxx=d[0, 0], cxy=d[0, 1], cyx=d[1, 0], cyy=d[1, 1]
+        )
         for key, val in ref.items():
             assert ours[key] == pytest.approx(val, rel=1e-10), key
 
