@@ -10,7 +10,7 @@ The static eccentricity ratio eps solves, with x = eps^2 and the modified Sommer
     p(x) = (1 - x)^4 - Ss^2 x (pi^2 + (16 - pi^2) x) = 0 .
 
 p(0) = 1 > 0, p(1) = -16 Ss^2 < 0 and p is strictly decreasing on (0, 1), so there is one
-root there; a bracketed Newton iteration finds it to machine precision.
+root there (ROSS finds it among the quartic's four roots with numpy's `Polynomial.roots`).
 """
 
 from __future__ import annotations
@@ -30,31 +30,29 @@ def modified_sommerfeld(speed, clearance, load, length, diameter, viscosity):
     return diameter * speed * viscosity * length**3 / (8.0 * clearance**2 * load)
 
 
-def eccentricity_ratio(ss: np.ndarray, max_iter: int = 100) -> np.ndarray:
-    """Static eccentricity ratio eps in (0, 1) for modified Sommerfeld numbers `ss` > 0."""
+def eccentricity_ratio(ss: np.ndarray, max_iter: int = 50) -> np.ndarray:
+    """Static eccentricity ratio eps in (0, 1) for modified Sommerfeld numbers `ss` > 0.
+
+    Newton's method on the logarithm of the quartic in the logit variable y = ln(x / (1 - x)),
+        g(y) = 4 ln(1 - x) - ln(x) - ln(pi^2 + (16 - pi^2) x) - 2 ln(Ss) = 0,
+    which is strictly decreasing with slope between -5 and -1 on the whole real line, so
+    Newton converges from the asymptotic start in a handful of steps to machine precision.
+    """
     ss = np.asarray(ss, dtype=float)
-    s2 = ss * ss
-    lo = np.zeros_like(ss)
-    hi = np.ones_like(ss)
-    # Start from whichever asymptote fits: x ~ 1/(pi^2 Ss^2) for light load, x ~ 1 - (pi Ss)^(1/2)
-    # for heavy load; then Newton steps, falling back to bisection whenever a step leaves the bracket.
-    x = np.where(ss > 1.0, 1.0 / (1.0 + _PI2 * s2), np.clip(1.0 - np.sqrt(np.pi * ss), 0.05, 0.95))
+    c = 16.0 - _PI2
+    two_ln_s = 2.0 * np.log(ss)
+    # Start on the asymptote of the regime: heavy load (x -> 1) or light load (x -> 0).
+    y = np.where(ss < 0.3, -(np.log(16.0) + two_ln_s) / 4.0, -(np.log(_PI2) + two_ln_s))
     for _ in range(max_iter):
-        om = 1.0 - x
-        p = om**4 - s2 * x * (_PI2 + (16.0 - _PI2) * x)
-        dp = -4.0 * om**3 - s2 * (_PI2 + 2.0 * (16.0 - _PI2) * x)
-        pos = p > 0
-        lo = np.where(pos, x, lo)
-        hi = np.where(pos, hi, x)
-        step = p / dp
-        x_new = x - step
-        bad = (x_new <= lo) | (x_new >= hi)
-        x_new = np.where(bad, 0.5 * (lo + hi), x_new)
-        done = np.abs(x_new - x) <= 4e-16 * np.maximum(x, 1e-300)
-        x = x_new
-        if done.all():
+        x = 1.0 / (1.0 + np.exp(-y))
+        g = -4.0 * np.logaddexp(0.0, y) + np.logaddexp(0.0, -y) - np.log(_PI2 + c * x) - two_ln_s
+        dg = -4.0 * x - (1.0 - x) - c * x * (1.0 - x) / (_PI2 + c * x)
+        step = g / dg
+        y = y - step
+        if np.all(np.abs(step) <= 1e-14 * np.maximum(1.0, np.abs(y))):
             break
-    return np.sqrt(x)
+    # x = sigmoid(y); 1 - x = sigmoid(-y) keeps the heavy-load end accurate
+    return np.sqrt(1.0 / (1.0 + np.exp(-y)))
 
 
 def dynamic_coefficients(speed, clearance, load, length, diameter, viscosity):

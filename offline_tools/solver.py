@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
+from threadpoolctl import ThreadpoolController
 
 from . import journal_bearing
 from .rotor_model import PARAMETER_NAMES, RotorSpec
@@ -39,6 +40,7 @@ SOLVER_VERSION = "modal-woodbury-1"
 """Changes whenever the solver's numbers could change; datasets record it."""
 
 _LAT = (0, 1, 3, 4)  # x, y, alpha, beta within ROSS's 6 DOF per node
+_THREADS = ThreadpoolController()  # found once: a fresh threadpool_limits() costs ~0.3 ms per call
 
 
 @dataclass(frozen=True)
@@ -167,6 +169,11 @@ class ImbalanceSolver:
         )  # (n_probes + 4, 2n)
         self._W = W  # columns: lateral DOF
         self._W_b = W[:, self._bearing_dofs.ravel()]  # (modes, 4)
+        # Speed-only transfer blocks as one matrix, so each (query, speed) costs one zgemm row:
+        # [A | HB] = E @ T with T[k, (i, j)] = V_out[i, k] W_b[k, j]; i over bearings then probes.
+        P = len(spec.probes)
+        rows = np.concatenate([self._V_out[P:], self._V_out[:P]])  # (4 + P, modes)
+        self._T = np.einsum("ik,kj->kij", rows, self._W_b).reshape(rows.shape[1], -1)  # (modes, (4+P)*4)
         self.n_probes = len(spec.probes)
 
         # Element data for consistent loads.
@@ -245,7 +252,7 @@ class ImbalanceSolver:
         return 1.0 / (1j * w[..., None] - self._lam)
 
     # --- public ----------------------------------------------------------------------------
-    def response(self, params: np.ndarray, speeds: np.ndarray, *, check: bool = True, chunk: int = 2048) -> Response:
+    def response(self, params: np.ndarray, speeds: np.ndarray, *, check: bool = True, chunk: int = 256) -> Response:
         """Complex 1X probe response for every parameter set at its speeds.
 
         params: (n, 4) [magnitude kg m, location m, c_left m, c_right m].
@@ -262,9 +269,12 @@ class ImbalanceSolver:
         if check:
             validate_inputs(self.spec, params, speeds)
         out = np.empty((n, speeds.shape[1], self.n_probes), dtype=complex)
-        for a in range(0, n, chunk):
-            p = params[a : a + chunk]
-            out[a : a + chunk] = self._solve(p, speeds[a : a + chunk], self.load_vectors(p[:, 1]))
+        # One BLAS thread: the products here are small and memory-bound; OpenBLAS threads make
+        # them 3-20x slower (measured: docs/simulator.md), worst when other work shares the cores.
+        with _THREADS.limit(limits=1, user_api="blas"):
+            for a in range(0, n, chunk):
+                p = params[a : a + chunk]
+                out[a : a + chunk] = self._solve(p, speeds[a : a + chunk], self.load_vectors(p[:, 1]))
         return Response(out)
 
     def _solve(self, params: np.ndarray, w: np.ndarray, g: np.ndarray) -> np.ndarray:
@@ -273,16 +283,16 @@ class ImbalanceSolver:
         live = w > 0  # the unbalance force ~ w^2 vanishes at standstill
         w_safe = np.where(live, w, 1.0)
         E = self._resolvent(w_safe)  # (n, s, modes)
-        h = np.einsum("nsk,nk,rk->nsr", E, g, self._V_out, optimize=True)  # (n, s, P+4)
-        A = np.einsum("ik,nsk,kj->nsij", self._V_out[self.n_probes :], E, self._W_b, optimize=True)  # (n,s,4,4)
-        HB = np.einsum("pk,nsk,kj->nspj", self._V_out[: self.n_probes], E, self._W_b, optimize=True)
+        P = self.n_probes
+        h = (E * g[:, None, :]) @ self._V_out.T  # (n, s, P + 4): Z0^-1 f at probes, bearings
+        AH = (E @ self._T).reshape(n, s, 4 + P, 4)
+        A, HB = AH[:, :, :4], AH[:, :, 4:]  # B^T Z0^-1 B (4, 4) and probe rows of Z0^-1 B (P, 4)
         film = self._film(w_safe, params[:, None, 2:4])  # (n, s, 2, 2, 2)
         D = np.zeros((n, s, 4, 4), dtype=complex)
         for b in range(2):
             D[:, :, 2 * b : 2 * b + 2, 2 * b : 2 * b + 2] = film[:, :, b] - self._k_ref[b] * np.eye(2)
-        hb = h[..., self.n_probes :]
-        rhs = np.einsum("nsij,nsj->nsi", D, hb)
-        corr = np.linalg.solve(np.eye(4) + D @ A, rhs[..., None])[..., 0]
-        q = h[..., : self.n_probes] - np.einsum("nspj,nsj->nsp", HB, corr)
+        rhs = D @ h[..., P:, None]
+        corr = np.linalg.solve(np.eye(4) + D @ A, rhs)
+        q = h[..., :P] - (HB @ corr)[..., 0]
         scale = params[:, 0][:, None] * w_safe**2 * live  # magnitude [kg m] * w^2
         return q * scale[..., None]

@@ -43,7 +43,8 @@ def test_round_trip_and_metadata(tmp_path, spec, solver):
 def test_values_equal_the_solver(spec, solver):
     ds = build_dataset(spec, solver, 100, seed=5, spawn_key=1, criticals=CRIT)
     ref = solver.response(ds.X[:, :4], ds.X[:, 4:5]).amplitude_um[:, 0, :]
-    np.testing.assert_allclose(ds.Y, ref, rtol=1e-12)
+    # same physics, different call layout (run-ups vs points): agree to round-off of the modal sums
+    np.testing.assert_allclose(ds.Y, ref, rtol=1e-9)
 
 
 def test_design_is_latin_and_uses_the_location_vector(spec):
