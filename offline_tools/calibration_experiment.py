@@ -1,0 +1,220 @@
+"""`offline-tools calibrate`: seed Experiment 2.2 on a synthetic run-up.
+
+For each noise level and each variance configuration ("noise", "raw", "bvs") it runs DRAM
+on the same observed run-up (the exact simulator at the ground truth plus Gaussian noise),
+then writes per run: posterior summary (mean, std, 95 % interval), ESS and R-hat,
+acceptance, wall time, iterations per second; one marginal-KDE figure per noise level with
+the truth marked; and the calibration result JSON (clearance posterior mean and covariance)
+that the export bundle carries.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from edge_runtime.variance_scaling import BinwiseVarianceScaler
+
+from .calibration import VARIANCE_MODES, CalibrationConfig, Predict, RunupLikelihood
+from .dram import DramResult, DramSettings, sample
+from .mcmc_diagnostics import diagnose
+from .rotor_model import PARAMETER_NAMES, RotorSpec
+from .solver import ImbalanceSolver
+
+__all__ = ["synthetic_runup", "calibrate_once", "posterior_summary", "calibration_result", "run_experiment"]
+
+UNITS = {"magnitude": "kg m", "location": "m", "c_left": "m", "c_right": "m"}
+
+
+def synthetic_runup(
+    solver: ImbalanceSolver, truth: np.ndarray, speeds: np.ndarray, noise_um: float, rng: np.random.Generator
+) -> np.ndarray:
+    """Observed amplitudes (S, P) um: the exact simulator at `truth` plus N(0, noise_um^2)."""
+    amp = solver.response(truth[None, :], speeds).amplitude_um[0]
+    return amp + rng.normal(scale=noise_um, size=amp.shape)
+
+
+def calibrate_once(
+    like: RunupLikelihood, cfg: CalibrationConfig, rng: np.random.Generator, progress=None
+) -> DramResult:
+    """DRAM from dispersed starts (uniform in the middle 80 % of the prior box, unit cube)."""
+    d = len(PARAMETER_NAMES)
+    x0 = rng.uniform(0.1, 0.9, size=(cfg.chains, d))
+    for _ in range(1000):  # starts must have positive density
+        bad = ~np.isfinite(like(x0))
+        if not bad.any():
+            break
+        x0[bad] = rng.uniform(0.1, 0.9, size=(int(bad.sum()), d))
+    settings = DramSettings(
+        n_burn=cfg.n_burn, n_keep=cfg.n_keep, adapt_interval=cfg.adapt_interval, dr_scale=cfg.dr_scale
+    )
+    return sample(like, x0, (0.05**2) * np.eye(d), rng, settings, progress=progress)
+
+
+def posterior_summary(theta: np.ndarray) -> dict:
+    """Mean, std and 95 % central interval per parameter of draws (n, 4) in SI units."""
+    out = {}
+    for i, n in enumerate(PARAMETER_NAMES):
+        x = theta[:, i]
+        lo, hi = np.quantile(x, [0.025, 0.975])
+        out[n] = {
+            "mean": float(x.mean()),
+            "std": float(x.std(ddof=1)),
+            "q2.5": float(lo),
+            "q97.5": float(hi),
+            "unit": UNITS[n],
+        }
+    return out
+
+
+def calibration_result(theta: np.ndarray, res: DramResult, conv, noise_um: float, mode: str, meta: dict) -> dict:
+    """The JSON the export bundle carries: clearance posterior mean/covariance and convergence."""
+    ci = [PARAMETER_NAMES.index("c_left"), PARAMETER_NAMES.index("c_right")]
+    c = theta[:, ci]
+    return {
+        "kind": "clearance_calibration",
+        "format_version": 1,
+        "parameters": ["c_left", "c_right"],
+        "unit": "m",
+        "posterior_mean": c.mean(axis=0).tolist(),
+        "posterior_cov": np.cov(c.T).tolist(),
+        "summary": posterior_summary(theta),
+        "sensor_noise_um": noise_um,
+        "variance_mode": mode,
+        "converged": conv.converged,
+        "convergence": conv.to_dict(),
+        "acceptance": {
+            "burn_in": res.accept_burn.tolist(),
+            "delayed_rejection": res.accept_dr.tolist(),
+            "kept": res.accept_keep.tolist(),
+        },
+        "iterations": res.iterations,
+        "complete": res.complete,
+        "wall_s": res.wall_s,
+        "iterations_per_s": res.iterations_per_s,
+        **meta,
+    }
+
+
+def _kde_figure(path: Path, runs: dict[str, np.ndarray], truth: np.ndarray, cfg: CalibrationConfig, title: str):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from scipy.stats import gaussian_kde
+
+    fig, axes = plt.subplots(1, 4, figsize=(16, 3.6))
+    for i, (ax, n) in enumerate(zip(axes, PARAMETER_NAMES, strict=True)):
+        for mode, theta in runs.items():
+            x = theta[:, i]
+            grid = np.linspace(cfg.priors.low[i], cfg.priors.high[i], 600)
+            if x.std() > 0:
+                ax.plot(grid, gaussian_kde(x[:: max(1, x.size // 20000)])(grid), label=mode)
+        ax.axvline(truth[i], color="k", ls="--", lw=1, label="truth")
+        ax.set_xlabel(f"{n} [{UNITS[n]}]")
+        ax.set_yticks([])
+    axes[0].legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run_experiment(
+    spec: RotorSpec,
+    solver: ImbalanceSolver,
+    predict: Predict,
+    bvs: list[BinwiseVarianceScaler],
+    cfg: CalibrationConfig,
+    out: Path,
+    modes=VARIANCE_MODES,
+    noise_levels=None,
+    meta=None,
+    progress_factory=None,
+    log=print,
+) -> dict:
+    """Run every (noise level, mode) pair; write JSON results and figures into `out`."""
+    out.mkdir(parents=True, exist_ok=True)
+    report = {
+        "runs": {},
+        "config": {
+            "priors_low": cfg.priors.low.tolist(),
+            "priors_high": cfg.priors.high.tolist(),
+            "truth": cfg.truth.tolist(),
+            "speeds": cfg.speeds.tolist(),
+            "chains": cfg.chains,
+            "n_burn": cfg.n_burn,
+            "n_keep": cfg.n_keep,
+        },
+    }
+    interrupted = False
+    for k, noise in enumerate(noise_levels or cfg.noise_levels_um):
+        if interrupted:
+            break
+        data_rng = np.random.default_rng(np.random.SeedSequence(cfg.seed, spawn_key=(k,)))
+        y = synthetic_runup(solver, cfg.truth, cfg.speeds, noise, data_rng)
+        runs = {}
+        for j, mode in enumerate(modes):
+            like = RunupLikelihood(predict, cfg.speeds, y, noise, cfg.priors, mode, bvs)
+            rng = np.random.default_rng(np.random.SeedSequence(cfg.seed, spawn_key=(k, j + 1)))
+            bar, update = (
+                progress_factory(cfg.n_burn + cfg.n_keep, f"noise {noise} um, {mode}")
+                if progress_factory
+                else (None, None)
+            )
+            t0 = time.perf_counter()
+            res = calibrate_once(like, cfg, rng, progress=update)
+            if bar is not None:
+                bar.close()
+            theta = cfg.priors.from_unit(res.samples).reshape(-1, len(PARAMETER_NAMES))
+            conv = diagnose(cfg.priors.from_unit(res.samples), PARAMETER_NAMES, ess_min=cfg.ess_min)
+            if not res.complete:
+                log(
+                    f"WARNING: run noise={noise} um mode={mode} was interrupted after {res.iterations} iterations; "
+                    "its result is partial"
+                )
+            if not conv.converged:
+                log(f"WARNING: run noise={noise} um mode={mode} did NOT converge: " + "; ".join(conv.problems()))
+            result = calibration_result(
+                theta, res, conv, noise, mode, {**(meta or {}), "wall_total_s": time.perf_counter() - t0}
+            )
+            name = f"noise{noise:g}_{mode}"
+            (out / f"{name}.json").write_text(json.dumps(result, indent=2))
+            runs[mode] = theta
+            inside = {
+                n: bool(result["summary"][n]["q2.5"] <= t <= result["summary"][n]["q97.5"])
+                for n, t in zip(PARAMETER_NAMES, cfg.truth, strict=True)
+            }
+            report["runs"][name] = {
+                "summary": result["summary"],
+                "converged": conv.converged,
+                "rhat_max": float(conv.rhat.max()),
+                "ess_bulk_min": float(conv.ess_bulk.min()),
+                "truth_in_95": inside,
+                "wall_s": res.wall_s,
+                "iterations_per_s": res.iterations_per_s,
+                "complete": res.complete,
+                "acceptance_kept": res.accept_keep.tolist(),
+            }
+            if not res.complete:
+                interrupted = True
+                break
+        _kde_figure(
+            out / f"posterior_noise{noise:g}.png",
+            runs,
+            cfg.truth,
+            cfg,
+            f"{spec.name}: marginal posteriors, sensor noise {noise} um",
+        )
+    report["complete"] = not interrupted
+    (out / "report.json").write_text(json.dumps(report, indent=2))
+    return report
+
+
+def with_lengths(cfg: CalibrationConfig, n_burn: int | None, n_keep: int | None) -> CalibrationConfig:
+    """The config with other chain lengths (smoke runs)."""
+    return replace(cfg, n_burn=n_burn or cfg.n_burn, n_keep=n_keep or cfg.n_keep)
