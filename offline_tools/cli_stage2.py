@@ -1,0 +1,199 @@
+"""`offline-tools uq`, `bench uq` and `calibrate`: the offline calibration stage's commands.
+
+Kept apart from cli.py's surrogate commands; cli.py registers them with :func:`add_parsers`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["add_parsers", "add_bench_uq_args", "bench_uq", "onnx_predictor"]
+
+DEFAULT_DATA = Path("data/six_stage_compressor")
+
+
+def onnx_predictor(de_dir: str | Path, threads: int = 1):
+    """predict(X) -> (mean um, var um^2) through the ensemble's ONNX graph (what the edge runs)."""
+    import onnxruntime as ort
+
+    from .deep_ensemble import load_ensemble
+    from .onnx_export import deep_ensemble_to_onnx
+
+    model = load_ensemble(de_dir)
+    meta = getattr(model, "metadata", {})
+    inputs = meta.get("inputs", ["magnitude", "location", "c_left", "c_right", "speed"])
+    outputs = meta.get("outputs", ["q1", "q2"])
+    proto = deep_ensemble_to_onnx(model, list(inputs), list(outputs))
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    sess = ort.InferenceSession(proto.SerializeToString(), so, providers=["CPUExecutionProvider"])
+
+    def predict(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        mean, var = sess.run(["mean", "var"], {"x": np.asarray(X, dtype=np.float32)})
+        return mean.astype(np.float64), var.astype(np.float64)
+
+    return predict, list(outputs), model
+
+
+def _predictions(de_dir, corr_path, test_path):
+    from .dataset import load_dataset
+
+    predict, outputs, _ = onnx_predictor(de_dir, threads=2)
+    out = []
+    for path in (corr_path, test_path):
+        ds = load_dataset(path)
+        mu, var = predict(ds.X)
+        out.append((ds, (ds.Y, mu, var)))
+    return out, outputs
+
+
+def _cmd_uq(args: argparse.Namespace) -> int:
+    from .uq_experiment import evaluate, save_calibrators, write_figures
+
+    pairs, outputs = _predictions(args.de, args.correction, args.test)
+    (corr_ds, corr), (test_ds, test) = pairs
+    report, cals, sweeps = evaluate(corr, test, outputs, eval_bins=args.eval_bins, max_bins=args.max_bins)
+    q = int(test_ds.query[0])
+    rows = test_ds.query == q
+    order = np.argsort(test_ds.X[rows, 4])
+    runup = (test_ds.X[rows, 4][order], test[0][rows][order], test[1][rows][order], test[2][rows][order])
+    out = Path(args.out)
+    figs = write_figures(out, corr, test, report, cals, sweeps, outputs, runup=runup)
+    bvs_path = Path(args.bvs_out or Path(args.de) / "bvs.json")
+    save_calibrators(
+        bvs_path,
+        cals,
+        {
+            "surrogate": str(args.de),
+            "correction_set": str(args.correction),
+            "test_set": str(args.test),
+            "eval_bins": args.eval_bins,
+        },
+    )
+    report.update({"figures": [str(p) for p in figs], "bvs_file": str(bvs_path)})
+    (out / "uq_report.json").write_text(json.dumps(report, indent=2))
+    print(json.dumps(report))
+    return 0
+
+
+def _cmd_bench_uq(args: argparse.Namespace) -> int:
+    from .uq_experiment import evaluate
+
+    pairs, outputs = _predictions(args.de, args.correction, args.test)
+    (_, corr), (_, test) = pairs
+    report, _, _ = evaluate(corr, test, outputs, eval_bins=args.eval_bins, max_bins=args.max_bins)
+    flat: dict = {}
+    for name, r in report["outputs"].items():
+        flat[f"ence_raw_{name}"] = r["ence"]["raw"]
+        flat[f"ence_bvs_{name}"] = r["ence"]["bvs"]
+        flat[f"zve_raw_{name}"] = r["zve"]["raw"]
+        flat[f"zve_bvs_{name}"] = r["zve"]["bvs"]
+        flat[f"bins_{name}"] = r["bins"]
+        flat[f"rmse_{name}_um"] = r["rmse_um"]
+    flat["bvs_lowers_both_for_all_outputs"] = all(
+        r["ence"]["bvs"] < r["ence"]["raw"] and r["zve"]["bvs"] < r["zve"]["raw"] for r in report["outputs"].values()
+    )
+    print(json.dumps(flat))
+    return 0
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from .calibration import VARIANCE_MODES, load_calibration_config
+    from .calibration_experiment import run_experiment, with_lengths
+    from .rotor_model import load_model
+    from .solver import ImbalanceSolver
+    from .uq_experiment import load_calibrators
+
+    cfg = with_lengths(load_calibration_config(args.config), args.n_burn, args.n_keep)
+    spec = load_model(args.model)
+    solver = ImbalanceSolver(spec)
+    predict, _, model = onnx_predictor(args.de)
+    bvs = load_calibrators(Path(args.bvs or Path(args.de) / "bvs.json"))
+    modes = tuple(args.modes.split(",")) if args.modes else VARIANCE_MODES
+    noise = [float(v) for v in args.noise.split(",")] if args.noise else None
+
+    def progress_factory(total, desc):
+        bar = tqdm(total=total, desc=desc, unit="it", file=sys.stderr, mininterval=1.0)
+
+        def update(n, info):
+            bar.update(n)
+            bar.set_postfix_str("acc " + " ".join(f"{a:.2f}" for a in info["acc"]))
+
+        return bar, update
+
+    meta = {
+        "surrogate": str(args.de),
+        "bvs_file": str(args.bvs or Path(args.de) / "bvs.json"),
+        "model": {"name": spec.name, "sha256": spec.source_sha256},
+        "config": str(args.config),
+        "command": " ".join(["offline-tools", *sys.argv[1:]]),
+    }
+    report = run_experiment(
+        spec,
+        solver,
+        predict,
+        bvs,
+        cfg,
+        Path(args.out),
+        modes=modes,
+        noise_levels=noise,
+        meta=meta,
+        progress_factory=progress_factory,
+        log=lambda m: print(m, file=sys.stderr),
+    )
+    print(json.dumps({k: v for k, v in report.items() if k != "config"}))
+    return 0 if report.get("complete", True) else 130
+
+
+def add_parsers(sub, model_arg) -> None:
+    """Register `uq`, `calibrate` (and the `bench uq` flags are added by cli.py)."""
+    from .calibration import VARIANCE_MODES
+
+    u = sub.add_parser("uq", help="validate and correct the surrogate variance (ENCE, ZVE, BVS): seed Exp. 2.1")
+    _uq_args(u)
+    u.add_argument("--out", default="docs/uncertainty", help="directory for figures and uq_report.json")
+    u.add_argument("--bvs-out", help="where to write the fitted calibrators (default <de>/bvs.json)")
+    u.set_defaults(func=_cmd_uq)
+
+    c = sub.add_parser("calibrate", help="DRAM calibration of the clearances from a run-up: seed Exp. 2.2")
+    model_arg(c)
+    c.add_argument("--de", required=True, help="trained deep-ensemble directory")
+    c.add_argument("--bvs", help="BVS calibrators (default <de>/bvs.json, written by `uq`)")
+    default_cfg = Path(__file__).parent / "configs" / "six_stage_compressor_calibration.toml"
+    c.add_argument("--config", default=str(default_cfg), help="priors, truth, run-up, noise, sampler (TOML)")
+    c.add_argument("--out", default="docs/calibration", help="directory for the result JSONs and figures")
+    c.add_argument("--modes", help=f"comma-separated subset of {','.join(VARIANCE_MODES)}")
+    c.add_argument("--noise", help="comma-separated noise levels in um (default: the config's)")
+    c.add_argument("--n-burn", type=int, help="override the burn-in length")
+    c.add_argument("--n-keep", type=int, help="override the kept chain length")
+    c.set_defaults(func=_cmd_calibrate)
+
+
+def _uq_args(p) -> None:
+    p.add_argument("--de", required=True, help="trained deep-ensemble directory")
+    p.add_argument("--correction", default=str(DEFAULT_DATA / "correction_10k.npz"), help="correction set")
+    p.add_argument("--test", default=str(DEFAULT_DATA / "test_10k.npz"), help="test set")
+    p.add_argument("--eval-bins", type=int, default=40, help="validation bins (default 40)")
+    p.add_argument("--max-bins", type=int, default=40, help="largest BVS bin count swept (default 40)")
+
+
+def bench_uq(args: argparse.Namespace) -> int:
+    """Entry for `offline-tools bench uq` (cli.py dispatches here)."""
+    return _cmd_bench_uq(args)
+
+
+def add_bench_uq_args(b) -> None:
+    """Flags `bench uq` needs (the `bench` parser is shared by all benchmarks)."""
+    b.add_argument("--de", help="uq: trained deep-ensemble directory")
+    b.add_argument("--correction", default=str(DEFAULT_DATA / "correction_10k.npz"), help="uq: correction set")
+    b.add_argument("--test", default=str(DEFAULT_DATA / "test_10k.npz"), help="uq: test set")
+    b.add_argument("--eval-bins", type=int, default=40, help="uq: validation bins")
+    b.add_argument("--max-bins", type=int, default=40, help="uq: largest BVS bin count swept")
