@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg as sla
 
-from .solver import ImbalanceSolver
+from .solver import ImbalanceSolver, blas_single_thread
 
 __all__ = ["damped_modes", "campbell"]
 
@@ -47,7 +47,8 @@ def campbell(
     wd = np.full((len(speeds), n_modes), np.nan)
     ld = np.full_like(wd, np.nan)
     for i, w in enumerate(speeds):
-        f, d = damped_modes(solver, float(w), c_left, c_right, n_modes)
+        with blas_single_thread():  # see solver: threaded OpenBLAS is slower here, badly so under load
+            f, d = damped_modes(solver, float(w), c_left, c_right, n_modes)
         wd[i, : f.size] = f
         ld[i, : d.size] = d
         if progress is not None:

@@ -34,13 +34,25 @@ from threadpoolctl import ThreadpoolController
 from . import journal_bearing
 from .rotor_model import PARAMETER_NAMES, RotorSpec
 
-__all__ = ["SOLVER_VERSION", "Response", "ImbalanceSolver", "validate_inputs", "shape_function_loads"]
+__all__ = [
+    "SOLVER_VERSION",
+    "Response",
+    "ImbalanceSolver",
+    "validate_inputs",
+    "shape_function_loads",
+    "blas_single_thread",
+]
 
 SOLVER_VERSION = "modal-woodbury-1"
 """Changes whenever the solver's numbers could change; datasets record it."""
 
 _LAT = (0, 1, 3, 4)  # x, y, alpha, beta within ROSS's 6 DOF per node
 _THREADS = ThreadpoolController()  # found once: a fresh threadpool_limits() costs ~0.3 ms per call
+
+
+def blas_single_thread():
+    """Context manager limiting BLAS to one thread (the solver's products are small, memory-bound)."""
+    return _THREADS.limit(limits=1, user_api="blas")
 
 
 @dataclass(frozen=True)
@@ -271,7 +283,7 @@ class ImbalanceSolver:
         out = np.empty((n, speeds.shape[1], self.n_probes), dtype=complex)
         # One BLAS thread: the products here are small and memory-bound; OpenBLAS threads make
         # them 3-20x slower (measured: docs/simulator.md), worst when other work shares the cores.
-        with _THREADS.limit(limits=1, user_api="blas"):
+        with blas_single_thread():
             for a in range(0, n, chunk):
                 p = params[a : a + chunk]
                 out[a : a + chunk] = self._solve(p, speeds[a : a + chunk], self.load_vectors(p[:, 1]))
