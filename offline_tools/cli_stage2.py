@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["add_parsers", "add_bench_uq_args", "bench_uq", "onnx_predictor"]
+__all__ = ["add_parsers", "add_bench_args", "bench_uq", "bench_dram", "onnx_predictor"]
 
 DEFAULT_DATA = Path("data/six_stage_compressor")
 
@@ -187,13 +187,51 @@ def _uq_args(p) -> None:
 
 def bench_uq(args: argparse.Namespace) -> int:
     """Entry for `offline-tools bench uq` (cli.py dispatches here)."""
+    if not args.de:
+        raise ValueError("bench uq needs --de (a trained deep-ensemble directory)")
     return _cmd_bench_uq(args)
 
 
-def add_bench_uq_args(b) -> None:
-    """Flags `bench uq` needs (the `bench` parser is shared by all benchmarks)."""
-    b.add_argument("--de", help="uq: trained deep-ensemble directory")
+def bench_dram(args: argparse.Namespace) -> int:
+    """Entry for `offline-tools bench dram`: our DRAM vs pymcmcstat on one posterior."""
+    from .bench_dram import run_benchmark
+    from .calibration import load_calibration_config
+    from .rotor_model import load_model
+    from .solver import ImbalanceSolver
+    from .uq_experiment import load_calibrators
+
+    if not args.de:
+        raise ValueError("bench dram needs --de (a trained deep-ensemble directory)")
+    spec = load_model(args.model)
+    predict, _, model = onnx_predictor(args.de)
+    bvs = load_calibrators(Path(args.bvs or Path(args.de) / "bvs.json"))
+    cfg = load_calibration_config(args.config)
+    result = run_benchmark(
+        spec,
+        ImbalanceSolver(spec),
+        predict,
+        model,
+        bvs,
+        cfg,
+        Path(args.ref_venv),
+        n_burn=args.n_burn,
+        n_keep=args.n_keep,
+        log=lambda m: print(m, file=sys.stderr),
+    )
+    print(json.dumps(result))
+    return 0
+
+
+def add_bench_args(b) -> None:
+    """Flags `bench uq` and `bench dram` need (the `bench` parser is shared by all benchmarks)."""
+    b.add_argument("--de", help="uq, dram: trained deep-ensemble directory")
+    b.add_argument("--bvs", help="dram: BVS calibrators (default <de>/bvs.json)")
     b.add_argument("--correction", default=str(DEFAULT_DATA / "correction_10k.npz"), help="uq: correction set")
     b.add_argument("--test", default=str(DEFAULT_DATA / "test_10k.npz"), help="uq: test set")
     b.add_argument("--eval-bins", type=int, default=40, help="uq: validation bins")
     b.add_argument("--max-bins", type=int, default=40, help="uq: largest BVS bin count swept")
+    default_cfg = Path(__file__).parent / "configs" / "six_stage_compressor_calibration.toml"
+    b.add_argument("--config", default=str(default_cfg), help="dram: calibration config (TOML)")
+    b.add_argument("--ref-venv", default="runs/venv-pymcmcstat", help="dram: pymcmcstat environment (made if absent)")
+    b.add_argument("--n-burn", type=int, default=5000, help="dram: burn-in per chain, both samplers")
+    b.add_argument("--n-keep", type=int, default=5000, help="dram: kept draws per chain, both samplers")
