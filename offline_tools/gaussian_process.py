@@ -1,0 +1,218 @@
+"""Exact Gaussian-process baseline: one GPyTorch ExactGP per output, with a memory guard.
+
+Model (per output k, on normalised data, see `surrogate_data.Normaliser`):
+  inputs  x_n = (x - mean) / std per column (training mean/std);
+  outputs y_n = (y - mean) / std per output (so a zero prior mean fits);
+  f ~ GP(0, s^2 exp(-0.5 sum_d (x_d - x'_d)^2 / l_d^2))   ScaleKernel(RBFKernel, ARD over the 5 inputs)
+  y_n = f + e,  e ~ N(0, jitter)   GaussianLikelihood with its noise fixed to the jitter
+The jitter (on normalised outputs) is the tuned hyperparameter, from {0.1, 0.5, 0.75}; l_d and s
+are fitted by Adam on the exact marginal log-likelihood (Cholesky, no CG/Lanczos), with the
+ensemble's early-stopping rule applied to the training loss -MLL/n.
+
+Hyperparameters may be fitted on a query-wise subset (`fit_points`) and the posterior then
+conditioned on every training row; prediction is the exact posterior of f written out:
+  K = k(X, X) + jitter I = L L^T,  alpha = K^-1 y_n,
+  mean(x*) = k*^T alpha,  var(x*) = s^2 - |L^-1 k*|^2          (Rasmussen & Williams Alg. 2.1)
+returned in micrometres and micrometres^2 (latent f; add `noise=True` for y).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .dataset import Dataset
+from .gp_memory import check_gp_memory
+from .surrogate_data import EarlyStopping, Normaliser
+
+__all__ = ["GPSettings", "GPSurrogate", "fit_hyperparameters", "train_gp", "save_gp", "load_gp", "JITTERS"]
+
+JITTERS = (0.1, 0.5, 0.75)
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class GPSettings:
+    jitter: float = 0.1
+    lr: float = 0.1
+    max_iter: int = 1000
+    patience: int = 10
+    min_delta: float = 1e-4
+    fit_points: int | None = None  # None: fit the hyperparameters on every training row
+    seed: int = 0
+    memory_limit_bytes: int | None = None  # None: MemAvailable from /proc/meminfo
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _exact_gp_class():
+    import gpytorch  # lazy: gpytorch takes a while to import
+
+    class ExactGP(gpytorch.models.ExactGP):
+        def __init__(self, x, y, likelihood):
+            super().__init__(x, y, likelihood)
+            self.mean_module = gpytorch.means.ZeroMean()
+            self.covar_module = gpytorch.kernels.ScaleKernel(gpytorch.kernels.RBFKernel(ard_num_dims=x.shape[1]))
+
+        def forward(self, x):
+            return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
+
+    return ExactGP
+
+
+def fit_hyperparameters(x: torch.Tensor, y: torch.Tensor, s: GPSettings) -> tuple[dict[str, torch.Tensor], dict]:
+    """Fit l (d,) and s^2 of one output by Adam on the exact MLL; returns (best hyperparameters, report)."""
+    import gpytorch
+
+    lik = gpytorch.likelihoods.GaussianLikelihood()
+    lik.noise = s.jitter
+    lik.raw_noise.requires_grad_(False)  # the jitter is fixed, not learnt
+    model = _exact_gp_class()(x, y, lik).to(x.dtype)
+    mll = gpytorch.mlls.ExactMarginalLogLikelihood(lik, model)
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.Adam(params, lr=s.lr)
+    stop = EarlyStopping(1, s.patience, s.min_delta)
+    best = None
+    model.train()
+    it = 0
+    # max_cholesky_size: always the exact Cholesky path, never CG/Lanczos approximations
+    with gpytorch.settings.max_cholesky_size(10**9), gpytorch.settings.cholesky_max_tries(6):
+        for it in range(1, s.max_iter + 1):
+            opt.zero_grad(set_to_none=True)
+            loss = -mll(model(x), y)
+            if stop.update(np.array([loss.item()]), it)[0]:
+                best = _hyper(model, s.jitter)
+            if stop.stopped[0]:
+                break
+            loss.backward()
+            opt.step()
+    return best, {"iterations": it, "best_iteration": int(stop.best_epoch[0]), "neg_mll_per_point": float(stop.best[0])}
+
+
+def _hyper(model, jitter: float) -> dict[str, torch.Tensor]:
+    k = model.covar_module
+    return {
+        "lengthscale": k.base_kernel.lengthscale.detach().reshape(-1).clone(),
+        "outputscale": k.outputscale.detach().reshape(()).clone(),
+        "noise": torch.tensor(float(jitter), dtype=k.outputscale.dtype),
+    }
+
+
+def _rbf(a: torch.Tensor, b: torch.Tensor, h: dict[str, torch.Tensor]) -> torch.Tensor:
+    a, b = a / h["lengthscale"], b / h["lengthscale"]
+    # in place after the one addmm: a single (n_a, n_b) matrix alive, which the memory guard counts on
+    d2 = torch.addmm((a * a).sum(1)[:, None] + (b * b).sum(1)[None, :], a, b.T, alpha=-2.0)
+    return d2.clamp_min_(0.0).mul_(-0.5).exp_().mul_(h["outputscale"])
+
+
+class GPSurrogate:
+    """A fitted exact GP per output, conditioned on X_n (n, 5); predicts micrometres."""
+
+    def __init__(self, norm: Normaliser, X_n: torch.Tensor, Y_n: torch.Tensor, hypers: list[dict], meta: dict):
+        self.norm, self.X_n, self.Y_n, self.hypers, self.meta = norm, X_n, Y_n, hypers, meta
+        self.L, self.alpha = [], []
+        n = X_n.shape[0]
+        for k, h in enumerate(hypers):
+            K = _rbf(X_n, X_n, h)
+            K.diagonal().add_(h["noise"])
+            L = torch.linalg.cholesky(K)
+            del K  # only L is kept: one n x n matrix per output
+            self.L.append(L)
+            self.alpha.append(torch.cholesky_solve(Y_n[:, k : k + 1], L).reshape(n))
+
+    def predict(self, X: np.ndarray, noise: bool = False, var: bool = True, chunk: int = 2048):
+        """Mean (q, p) micrometres and variance (q, p) micrometres^2 (None with var=False)."""
+        X = np.atleast_2d(np.asarray(X, dtype=np.float64))
+        xq_all = torch.as_tensor(self.norm.x(X), dtype=self.X_n.dtype)
+        p = len(self.hypers)
+        mean = np.empty((X.shape[0], p))
+        v = np.empty((X.shape[0], p)) if var else None
+        for a in range(0, X.shape[0], chunk):
+            xq = xq_all[a : a + chunk]
+            for k, h in enumerate(self.hypers):
+                ks = _rbf(xq, self.X_n, h)  # (q, n)
+                mean[a : a + chunk, k] = (ks @ self.alpha[k]).numpy()
+                if var:
+                    w = torch.linalg.solve_triangular(self.L[k], ks.T, upper=False)
+                    f = (h["outputscale"] - (w * w).sum(0)).clamp_min(0.0)
+                    v[a : a + chunk, k] = (f + (h["noise"] if noise else 0.0)).numpy()
+        mean = self.norm.y_inverse(mean)
+        return mean, (v * self.norm.y_std**2 if var else None)
+
+
+def train_gp(train: Dataset, s: GPSettings, progress: Callable[[int], None] | None = None) -> tuple[GPSurrogate, dict]:
+    """Memory check, hyperparameter fit per output, conditioning on all rows; returns (gp, report)."""
+    n = len(train)
+    n_fit = n if s.fit_points is None else min(s.fit_points, n)
+    # raises before any n x n allocation
+    memory = check_gp_memory(n_fit, n, limit_bytes=s.memory_limit_bytes, n_outputs=train.Y.shape[1])
+    norm = Normaliser.fit(train.X, train.Y)
+    X_n = torch.as_tensor(norm.x(train.X), dtype=torch.float64)
+    Y_n = torch.as_tensor(norm.y(train.Y), dtype=torch.float64)
+    rows = np.arange(n)
+    if n_fit < n:  # whole run-ups, as for the validation split
+        rng = np.random.default_rng(s.seed)
+        qs = rng.permutation(np.unique(train.query))
+        counts = np.bincount(train.query)[qs]
+        chosen = qs[: max(1, int(np.searchsorted(np.cumsum(counts), n_fit, side="right")))]
+        rows = np.flatnonzero(np.isin(train.query, chosen))
+    t0 = time.perf_counter()
+    hypers, fits = [], []
+    for k in range(Y_n.shape[1]):
+        h, rep = fit_hyperparameters(X_n[rows], Y_n[rows, k].contiguous(), s)
+        hypers.append(h)
+        fits.append(rep)
+        if progress is not None:
+            progress(1)
+    fit_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    meta = {
+        "settings": s.to_dict(),
+        "n_fit_rows": int(rows.size),
+        "n_condition_rows": n,
+        "memory_estimate": memory,
+        "fit_s": fit_s,
+        "fits": fits,
+        "inputs": train.meta.get("inputs"),
+        "outputs": train.meta.get("outputs"),
+        "dataset": {k: train.meta.get(k) for k in ("name", "n_points", "seed", "model", "solver_version")},
+    }
+    gp = GPSurrogate(norm, X_n, Y_n, hypers, meta)
+    meta["condition_s"] = time.perf_counter() - t0
+    meta["train_s"] = fit_s + meta["condition_s"]
+    return gp, meta
+
+
+def save_gp(gp: GPSurrogate, directory: str | Path) -> Path:
+    """`gp.pt` (normaliser, conditioning data, hyperparameters; a plain tensor dict) + `gp.json`."""
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    state = {**gp.norm.tensors(torch.float64), "X_n": gp.X_n, "Y_n": gp.Y_n}
+    for k, h in enumerate(gp.hypers):
+        state.update({f"{name}_{k}": t for name, t in h.items()})
+    torch.save(state, d / "gp.pt")
+    meta = {"format_version": FORMAT_VERSION, "kind": "exact_gp", "n_outputs": len(gp.hypers), **gp.meta}
+    (d / "gp.json").write_text(json.dumps(meta, indent=2, default=str))
+    return d
+
+
+def load_gp(directory: str | Path) -> GPSurrogate:
+    """Read `save_gp` output (weights_only=True) and refactorise K (memory-checked)."""
+    d = Path(directory)
+    try:
+        meta = json.loads((d / "gp.json").read_text())
+        st = torch.load(d / "gp.pt", weights_only=True, map_location="cpu")
+    except (OSError, json.JSONDecodeError, RuntimeError) as err:
+        raise ValueError(f"{d} is not a readable GP directory: {err}") from err
+    if meta.get("kind") != "exact_gp":
+        raise ValueError(f"{d}: not an exact GP")
+    check_gp_memory(0, st["X_n"].shape[0], n_outputs=meta["n_outputs"])
+    hypers = [{n: st[f"{n}_{k}"] for n in ("lengthscale", "outputscale", "noise")} for k in range(meta["n_outputs"])]
+    return GPSurrogate(Normaliser.from_tensors(st), st["X_n"], st["Y_n"], hypers, meta)
