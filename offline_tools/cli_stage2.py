@@ -189,6 +189,8 @@ def bench_uq(args: argparse.Namespace) -> int:
     """Entry for `offline-tools bench uq` (cli.py dispatches here)."""
     if not args.de:
         raise ValueError("bench uq needs --de (a trained deep-ensemble directory)")
+    if not args.test:  # `bench --test` is shared with the surrogate benchmark, default None there
+        args.test = str(DEFAULT_DATA / "test_10k.npz")
     return _cmd_bench_uq(args)
 
 
@@ -223,11 +225,11 @@ def bench_dram(args: argparse.Namespace) -> int:
 
 
 def add_bench_args(b) -> None:
-    """Flags `bench uq` and `bench dram` need (the `bench` parser is shared by all benchmarks)."""
+    """Flags `bench uq` and `bench dram` need (the `bench` parser is shared by all benchmarks; its
+    `--test` comes from the surrogate benchmark's data options)."""
     b.add_argument("--de", help="uq, dram: trained deep-ensemble directory")
     b.add_argument("--bvs", help="dram: BVS calibrators (default <de>/bvs.json)")
     b.add_argument("--correction", default=str(DEFAULT_DATA / "correction_10k.npz"), help="uq: correction set")
-    b.add_argument("--test", default=str(DEFAULT_DATA / "test_10k.npz"), help="uq: test set")
     b.add_argument("--eval-bins", type=int, default=40, help="uq: validation bins")
     b.add_argument("--max-bins", type=int, default=40, help="uq: largest BVS bin count swept")
     default_cfg = Path(__file__).parent / "configs" / "six_stage_compressor_calibration.toml"
