@@ -29,7 +29,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .surrogate_data import Normaliser
+from .surrogate_data import Normaliser, read_saved
 
 __all__ = ["DeepEnsemble", "save_ensemble", "load_ensemble", "FORMAT_VERSION"]
 
@@ -181,11 +181,7 @@ def save_ensemble(model: DeepEnsemble, directory: str | Path, metadata: dict | N
 def load_ensemble(directory: str | Path) -> DeepEnsemble:
     """Read a directory written by :func:`save_ensemble` (weights_only=True: no pickle)."""
     d = Path(directory)
-    try:
-        meta = json.loads((d / "model.json").read_text())
-        state = torch.load(d / "model.pt", weights_only=True, map_location="cpu")
-    except (OSError, json.JSONDecodeError, RuntimeError) as err:
-        raise ValueError(f"{d} is not a readable deep-ensemble directory: {err}") from err
+    meta, state = read_saved(d, "model.json", "model.pt", "deep-ensemble")
     if meta.get("kind") != "deep_ensemble" or meta.get("format_version") != FORMAT_VERSION:
         raise ValueError(f"{d}: not a deep ensemble of format {FORMAT_VERSION}")
     a = meta["architecture"]

@@ -29,7 +29,7 @@ import torch
 
 from .dataset import Dataset
 from .gp_memory import check_gp_memory
-from .surrogate_data import EarlyStopping, Normaliser
+from .surrogate_data import EarlyStopping, Normaliser, read_saved
 
 __all__ = ["GPSettings", "GPSurrogate", "fit_hyperparameters", "train_gp", "save_gp", "load_gp", "JITTERS"]
 
@@ -206,11 +206,7 @@ def save_gp(gp: GPSurrogate, directory: str | Path) -> Path:
 def load_gp(directory: str | Path) -> GPSurrogate:
     """Read `save_gp` output (weights_only=True) and refactorise K (memory-checked)."""
     d = Path(directory)
-    try:
-        meta = json.loads((d / "gp.json").read_text())
-        st = torch.load(d / "gp.pt", weights_only=True, map_location="cpu")
-    except (OSError, json.JSONDecodeError, RuntimeError) as err:
-        raise ValueError(f"{d} is not a readable GP directory: {err}") from err
+    meta, st = read_saved(d, "gp.json", "gp.pt", "GP")
     if meta.get("kind") != "exact_gp":
         raise ValueError(f"{d}: not an exact GP")
     check_gp_memory(0, st["X_n"].shape[0], n_outputs=meta["n_outputs"])

@@ -6,14 +6,29 @@ caller always passes physical inputs and gets physical outputs (micrometres) bac
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from .dataset import Dataset
 
-__all__ = ["Normaliser", "split_by_query", "subset", "EarlyStopping"]
+__all__ = ["Normaliser", "split_by_query", "subset", "EarlyStopping", "read_saved"]
+
+
+def read_saved(directory: Path, json_name: str, weights_name: str, what: str) -> tuple[dict, dict]:
+    """(metadata, state dict) of a saved surrogate, weights read with weights_only=True (no pickle).
+
+    ValueError naming the directory when either file is missing or unreadable.
+    """
+    try:
+        meta = json.loads((directory / json_name).read_text())
+        state = torch.load(directory / weights_name, weights_only=True, map_location="cpu")
+    except (OSError, json.JSONDecodeError, RuntimeError) as err:
+        raise ValueError(f"{directory} is not a readable {what} directory: {err}") from err
+    return meta, state
 
 
 @dataclass(frozen=True)

@@ -21,20 +21,11 @@ def _run(*args):
 def test_train_de_then_bench_surrogate_tiny(tmp_path):
     tr = save_dataset(synthetic(12, 15, seed=1, name="train_tiny"), tmp_path / "train.npz")
     te = save_dataset(synthetic(4, 15, seed=2, name="test_tiny"), tmp_path / "test.npz")
+    tiny = ["--train", str(tr), "--test", str(te), "--members", "2", "--layers", "1", "--width", "8"]
+    tiny += ["--max-epochs", "2"]
     r = _run(
         "train-de",
-        "--train",
-        str(tr),
-        "--test",
-        str(te),
-        "--members",
-        "2",
-        "--layers",
-        "1",
-        "--width",
-        "8",
-        "--max-epochs",
-        "2",
+        *tiny,
         "--out",
         str(tmp_path / "de"),
     )
@@ -45,18 +36,7 @@ def test_train_de_then_bench_surrogate_tiny(tmp_path):
     r = _run(
         "bench",
         "surrogate",
-        "--train",
-        str(tr),
-        "--test",
-        str(te),
-        "--members",
-        "2",
-        "--layers",
-        "1",
-        "--width",
-        "8",
-        "--max-epochs",
-        "2",
+        *tiny,
         "--speedup-epochs",
         "1",
         "--gp-max-iter",
