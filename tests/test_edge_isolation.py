@@ -21,7 +21,14 @@ def _modules_after(code: str) -> set[str]:
 
 
 def test_edge_runtime_import_is_light():
-    mods = _modules_after("import edge_runtime\nimport firmware_protocol")
+    # every module of both packages, not only their __init__
+    mods = _modules_after(
+        "import importlib, pkgutil, edge_runtime, firmware_protocol\n"
+        "for pkg in (edge_runtime, firmware_protocol):\n"
+        "    for m in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + '.'):\n"
+        "        importlib.import_module(m.name)"
+    )
+    assert "edge_runtime.variance_scaling" in mods and "firmware_protocol.codec" in mods
     heavy = sorted(m for m in mods if m.split(".")[0] in FORBIDDEN)
     assert not heavy, f"edge runtime imported {heavy}"
 
