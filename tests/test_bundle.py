@@ -1,0 +1,181 @@
+"""export-bundle and the edge loader: a good bundle loads without torch; bad ones are refused."""
+
+from __future__ import annotations
+
+import copy
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+jsonschema = pytest.importorskip("jsonschema")
+
+from edge_runtime.bundle import BundleError, load_bundle, load_schema  # noqa: E402
+from edge_runtime.schema_check import SchemaError, validate  # noqa: E402
+from edge_runtime.variance_scaling import BinwiseVarianceScaler  # noqa: E402
+from offline_tools.balance_quality import permissible_unbalance  # noqa: E402
+from offline_tools.deep_ensemble import DeepEnsemble, save_ensemble  # noqa: E402
+from offline_tools.export_bundle import export_bundle  # noqa: E402
+from offline_tools.rotor_model import load_model  # noqa: E402
+from offline_tools.surrogate_data import Normaliser  # noqa: E402
+from offline_tools.uq_experiment import save_calibrators  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def bundle_dir(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("bundle")
+    spec = load_model()
+    rng = np.random.default_rng(0)
+    X = np.column_stack(
+        [
+            rng.uniform(0, 1e-3, 300),
+            rng.uniform(0.5, 1.1, 300),
+            rng.uniform(5e-5, 1.5e-4, (300, 2)),
+            rng.uniform(0, 4000, 300),
+        ]
+    )
+    m = DeepEnsemble(3, (8, 8))
+    m.init_members([torch.Generator().manual_seed(k) for k in range(3)])
+    m.set_normaliser(Normaliser.fit(X, np.abs(rng.normal(size=(300, 2)))))
+    de = save_ensemble(
+        m,
+        tmp / "de",
+        {
+            "inputs": ["magnitude", "location", "c_left", "c_right", "speed"],
+            "outputs": ["q1", "q2"],
+            "dataset": {"model": {"sha256": spec.source_sha256}},
+        },
+    )
+    cals = [BinwiseVarianceScaler(2, n, np.array([0.1, 1.0]), np.array([1.5, 2.0])) for n in ("q1", "q2")]
+    save_calibrators(de / "bvs.json", cals, {})
+    calib = {
+        "kind": "clearance_calibration",
+        "parameters": ["c_left", "c_right"],
+        "unit": "m",
+        "posterior_mean": [9e-5, 1.3e-4],
+        "posterior_cov": [[1e-12, 0], [0, 1e-12]],
+        "converged": True,
+        "convergence": {"parameters": {"c_left": {"rhat": 1.001, "ess_bulk": 900.0}}},
+        "sensor_noise_um": 0.01,
+        "variance_mode": "bvs",
+    }
+    (tmp / "calib.json").write_text(json.dumps(calib))
+    out = tmp / "exported"
+    export_bundle(de, de / "bvs.json", tmp / "calib.json", out)
+    return out, m, X
+
+
+def test_bundle_evaluates_in_a_process_without_torch_or_scipy(bundle_dir):
+    out, model, X = bundle_dir
+    code = f"""
+import sys, json, importlib.abc
+class Block(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path, target=None):
+        if name.split('.')[0] in ('torch', 'scipy', 'ross', 'offline_tools'):
+            raise ImportError('blocked: ' + name)
+sys.meta_path.insert(0, Block())
+import numpy as np
+from edge_runtime.bundle import load_bundle
+b = load_bundle({str(out)!r})
+X = np.array({X[:5].tolist()!r})
+mean, var, cvar = b.predict(X)
+print(json.dumps({{"mean": mean.tolist(), "var": var.tolist(), "cvar": cvar.tolist()}}))
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    got = json.loads(r.stdout.strip().splitlines()[-1])
+    tm, tv = model.predict(X[:5])
+    np.testing.assert_allclose(got["mean"], tm, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(got["var"], tv, rtol=1e-4, atol=1e-9)
+    assert np.all(np.array(got["cvar"]) >= 1.5 * np.array(got["var"]) - 1e-12)
+
+
+def test_alarm_threshold_is_iso_21940(bundle_dir):
+    out, _, _ = bundle_dir
+    doc = json.loads((out / "calibration.json").read_text())
+    spec = load_model()
+    alarm = doc["filter"]["alarm"]
+    assert alarm["permissible_unbalance_kg_m"] == pytest.approx(spec.total_mass * 2.5e-3 / 4000.0)
+    assert permissible_unbalance(1000.0, 1000.0, 2.5) == pytest.approx(2.5e-3)
+    with pytest.raises(ValueError, match="rotor mass"):
+        permissible_unbalance(0.0, 100.0)
+
+
+def _copy(bundle_dir, tmp_path):
+    out, _, _ = bundle_dir
+    d = tmp_path / "b"
+    d.mkdir()
+    for f in ("ensemble.onnx", "calibration.json"):
+        (d / f).write_bytes((out / f).read_bytes())
+    return d, json.loads((d / "calibration.json").read_text())
+
+
+def test_missing_file(bundle_dir, tmp_path):
+    d, _ = _copy(bundle_dir, tmp_path)
+    (d / "ensemble.onnx").unlink()
+    with pytest.raises(BundleError, match="ensemble.onnx: missing file"):
+        load_bundle(d)
+
+
+def test_schema_mismatch_and_unknown_version(bundle_dir, tmp_path):
+    d, doc = _copy(bundle_dir, tmp_path)
+    bad = copy.deepcopy(doc)
+    del bad["sensor_noise_um"]
+    (d / "calibration.json").write_text(json.dumps(bad))
+    with pytest.raises(BundleError, match="calibration.json: does not match .*sensor_noise_um"):
+        load_bundle(d)
+    bad = {**doc, "schema_version": 99}
+    (d / "calibration.json").write_text(json.dumps(bad))
+    with pytest.raises(BundleError, match="unknown schema_version 99"):
+        load_bundle(d)
+    (d / "calibration.json").write_text("{not json")
+    with pytest.raises(BundleError, match="not readable JSON"):
+        load_bundle(d)
+
+
+def test_tampered_onnx_is_refused(bundle_dir, tmp_path):
+    d, _ = _copy(bundle_dir, tmp_path)
+    raw = bytearray((d / "ensemble.onnx").read_bytes())
+    raw[-1] ^= 0xFF
+    (d / "ensemble.onnx").write_bytes(bytes(raw))
+    with pytest.raises(BundleError, match=r"sha256 .* differs .*\(tampered with or swapped\)"):
+        load_bundle(d)
+
+
+def test_io_names_must_match(bundle_dir, tmp_path):
+    d, doc = _copy(bundle_dir, tmp_path)
+    doc["surrogate"]["onnx_outputs"] = ["mu", "sigma2"]
+    (d / "calibration.json").write_text(json.dumps(doc))
+    with pytest.raises(BundleError, match="do not match calibration.json"):
+        load_bundle(d)
+
+
+def test_edge_validator_agrees_with_jsonschema(bundle_dir):
+    out, _, _ = bundle_dir
+    doc = json.loads((out / "calibration.json").read_text())
+    schema = load_schema()
+    mutations = [
+        lambda x: x.pop("filter"),
+        lambda x: x.__setitem__("sensor_noise_um", -1.0),
+        lambda x: x.__setitem__("sensor_noise_um", True),
+        lambda x: x["surrogate"].__setitem__("opset", 17.5),
+        lambda x: x["surrogate"].__setitem__("extra", 1),
+        lambda x: x["influential_parameters"].__setitem__("variance_mode", "exact"),
+        lambda x: x["variance_calibration"][0]["factors"].__setitem__(0, 0.0),
+        lambda x: x["surrogate"].__setitem__("onnx_outputs", ["a"]),
+        lambda x: x["model"].__setitem__("sha256", "abc"),
+        lambda x: None,
+    ]
+    for mutate in mutations:
+        d = copy.deepcopy(doc)
+        mutate(d)
+        ours = True
+        try:
+            validate(d, schema)
+        except SchemaError:
+            ours = False
+        ref = jsonschema.Draft202012Validator(schema).is_valid(d)
+        assert ours == ref, mutate
