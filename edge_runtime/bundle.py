@@ -20,7 +20,7 @@ import numpy as np
 from .schema_check import SchemaError, validate
 from .variance_scaling import BinwiseVarianceScaler, CalibrationFormatError
 
-__all__ = ["SCHEMA_VERSION", "BundleError", "Bundle", "load_bundle", "load_schema", "sha256_of"]
+__all__ = ["SCHEMA_VERSION", "BundleError", "Bundle", "load_bundle", "load_schema", "sha256_of", "make_session"]
 
 SCHEMA_VERSION = 1
 
@@ -103,14 +103,21 @@ def load_bundle(directory: str | Path, threads: int = 1) -> Bundle:
     return Bundle(path=d, config=doc, session=session, calibrators=cals)
 
 
-def _session(onnx_path: Path, threads: int):
+def make_session(model: str | Path | bytes, threads: int = 1):
+    """An onnxruntime CPU session for a model file or serialised model, with `threads` intra-op threads."""
     import onnxruntime as ort
 
     so = ort.SessionOptions()
     so.intra_op_num_threads = threads
     so.inter_op_num_threads = 1
+    return ort.InferenceSession(
+        model if isinstance(model, bytes) else str(model), so, providers=["CPUExecutionProvider"]
+    )
+
+
+def _session(onnx_path: Path, threads: int):
     try:
-        return ort.InferenceSession(str(onnx_path), so, providers=["CPUExecutionProvider"])
+        return make_session(onnx_path, threads)
     except Exception as err:  # onnxruntime raises its own exception types for a bad graph
         raise BundleError(f"{onnx_path}: onnxruntime cannot load it: {err}") from err
 

@@ -12,7 +12,6 @@ means in posterior standard deviations, and our R-hat.
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 import tempfile
@@ -22,7 +21,13 @@ from pathlib import Path
 import numpy as np
 
 from .calibration import RunupLikelihood
-from .calibration_experiment import calibrate_once, synthetic_runup
+from .calibration_experiment import (
+    INITIAL_PROPOSAL_VAR,
+    calibrate_once,
+    dispersed_starts,
+    synthetic_runup,
+    with_lengths,
+)
 from .mcmc_diagnostics import diagnose
 from .rotor_model import PARAMETER_NAMES
 
@@ -76,16 +81,15 @@ def run_benchmark(
     spec, solver, predict, model, bvs, cfg, ref_venv: Path, n_burn=20_000, n_keep=20_000, log=print
 ) -> dict:
     """Run both samplers and compare (see module docstring)."""
-    from dataclasses import replace
-
-    cfg = replace(cfg, n_burn=n_burn, n_keep=n_keep)
+    cfg = with_lengths(cfg, n_burn, n_keep)
     noise = min(cfg.noise_levels_um)
     y = synthetic_runup(solver, cfg.truth, cfg.speeds, noise, np.random.default_rng(cfg.seed))
     like = RunupLikelihood(predict, cfg.speeds, y, noise, cfg.priors, "bvs", bvs)
     rng = np.random.default_rng(cfg.seed + 1)
+    starts = dispersed_starts(like, cfg.chains, rng)  # both samplers start here
 
     t0 = time.perf_counter()
-    ours = calibrate_once(like, cfg, rng)
+    ours = calibrate_once(like, cfg, rng, x0=starts)
     ours_wall = time.perf_counter() - t0
     ours_theta = cfg.priors.from_unit(ours.samples)
     conv = diagnose(ours_theta, PARAMETER_NAMES, ess_min=100)
@@ -94,9 +98,8 @@ def run_benchmark(
     script = Path(__file__).with_name("dram_reference_pymcmcstat.py")
     with tempfile.TemporaryDirectory() as tmp:
         prob, res = Path(tmp) / "problem.npz", Path(tmp) / "result.npz"
-        # same starts as ours: re-draw them from the same seed the way calibrate_once does
-        starts = np.random.default_rng(cfg.seed + 1).uniform(0.1, 0.9, size=(cfg.chains, len(PARAMETER_NAMES)))
-        _problem_npz(prob, model, bvs, like, starts, (0.05**2) * np.eye(len(PARAMETER_NAMES)), n_burn, n_keep)
+        cov_u = INITIAL_PROPOSAL_VAR * np.eye(len(PARAMETER_NAMES))
+        _problem_npz(prob, model, bvs, like, starts, cov_u, n_burn, n_keep)
         t0 = time.perf_counter()
         subprocess.run([str(py), str(script), str(prob), str(res)], check=True)
         ref_total = time.perf_counter() - t0
@@ -133,7 +136,3 @@ def run_benchmark(
         "ours_mean": pooled_o.mean(axis=0).tolist(),
         "ref_mean": pooled_r.mean(axis=0).tolist(),
     }
-
-
-def main_json(result: dict) -> str:
-    return json.dumps(result)

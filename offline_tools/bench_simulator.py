@@ -8,7 +8,6 @@ table over all speeds, one call) and its deviation from the exact answer are rep
 
 from __future__ import annotations
 
-import json
 import time
 
 import numpy as np
@@ -99,8 +98,3 @@ def run_benchmark(
         "ross_table_s_per_query": table_s,
         "ross_table_max_rel_err_vs_exact": table_err,
     }
-
-
-def main_json(result: dict) -> str:
-    """The benchmark's last stdout line."""
-    return json.dumps(result)

@@ -22,12 +22,11 @@ from edge_runtime.variance_scaling import BinwiseVarianceScaler
 from .calibration import VARIANCE_MODES, CalibrationConfig, Predict, RunupLikelihood
 from .dram import DramResult, DramSettings, sample
 from .mcmc_diagnostics import diagnose
+from .rotor_model import INPUT_UNITS as UNITS
 from .rotor_model import PARAMETER_NAMES, RotorSpec
 from .solver import ImbalanceSolver
 
 __all__ = ["synthetic_runup", "calibrate_once", "posterior_summary", "calibration_result", "run_experiment"]
-
-UNITS = {"magnitude": "kg m", "location": "m", "c_left": "m", "c_right": "m"}
 
 
 def synthetic_runup(
@@ -38,21 +37,32 @@ def synthetic_runup(
     return amp + rng.normal(scale=noise_um, size=amp.shape)
 
 
-def calibrate_once(
-    like: RunupLikelihood, cfg: CalibrationConfig, rng: np.random.Generator, progress=None
-) -> DramResult:
-    """DRAM from dispersed starts (uniform in the middle 80 % of the prior box, unit cube)."""
+INITIAL_PROPOSAL_VAR = 0.05**2
+"""Initial random-walk variance per parameter, in unit-cube coordinates (5 % of each prior width)."""
+
+
+def dispersed_starts(like: RunupLikelihood, chains: int, rng: np.random.Generator) -> np.ndarray:
+    """Starting points (chains, 4) uniform in the middle 80 % of the prior box (unit cube), density > 0."""
     d = len(PARAMETER_NAMES)
-    x0 = rng.uniform(0.1, 0.9, size=(cfg.chains, d))
-    for _ in range(1000):  # starts must have positive density
+    x0 = rng.uniform(0.1, 0.9, size=(chains, d))
+    for _ in range(1000):
         bad = ~np.isfinite(like(x0))
         if not bad.any():
             break
         x0[bad] = rng.uniform(0.1, 0.9, size=(int(bad.sum()), d))
+    return x0
+
+
+def calibrate_once(
+    like: RunupLikelihood, cfg: CalibrationConfig, rng: np.random.Generator, progress=None, x0=None
+) -> DramResult:
+    """DRAM from `x0` (unit cube), by default dispersed starts drawn from `rng`."""
+    if x0 is None:
+        x0 = dispersed_starts(like, cfg.chains, rng)
     settings = DramSettings(
         n_burn=cfg.n_burn, n_keep=cfg.n_keep, adapt_interval=cfg.adapt_interval, dr_scale=cfg.dr_scale
     )
-    return sample(like, x0, (0.05**2) * np.eye(d), rng, settings, progress=progress)
+    return sample(like, x0, INITIAL_PROPOSAL_VAR * np.eye(x0.shape[1]), rng, settings, progress=progress)
 
 
 def posterior_summary(theta: np.ndarray) -> dict:

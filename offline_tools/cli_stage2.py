@@ -19,7 +19,7 @@ DEFAULT_DATA = Path("data/six_stage_compressor")
 
 def onnx_predictor(de_dir: str | Path, threads: int = 1):
     """predict(X) -> (mean um, var um^2) through the ensemble's ONNX graph (what the edge runs)."""
-    import onnxruntime as ort
+    from edge_runtime.bundle import make_session
 
     from .deep_ensemble import load_ensemble
     from .onnx_export import deep_ensemble_to_onnx
@@ -29,10 +29,7 @@ def onnx_predictor(de_dir: str | Path, threads: int = 1):
     inputs = meta.get("inputs", ["magnitude", "location", "c_left", "c_right", "speed"])
     outputs = meta.get("outputs", ["q1", "q2"])
     proto = deep_ensemble_to_onnx(model, list(inputs), list(outputs))
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    so.inter_op_num_threads = 1
-    sess = ort.InferenceSession(proto.SerializeToString(), so, providers=["CPUExecutionProvider"])
+    sess = make_session(proto.SerializeToString(), threads)
 
     def predict(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         mean, var = sess.run(["mean", "var"], {"x": np.asarray(X, dtype=np.float32)})

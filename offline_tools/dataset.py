@@ -23,13 +23,12 @@ import numpy as np
 
 from .critical_speeds import peak_response_speeds
 from .design_of_experiments import DesignSettings, sample_design
-from .rotor_model import PARAMETER_NAMES, RotorSpec
+from .rotor_model import INPUT_UNITS, RotorSpec
 from .solver import SOLVER_VERSION, ImbalanceSolver
 
 __all__ = ["Dataset", "STANDARD_SETS", "build_dataset", "save_dataset", "load_dataset", "set_seed"]
 
-INPUT_NAMES = (*PARAMETER_NAMES, "speed")
-INPUT_UNITS = ("kg m", "m", "m", "m", "rad/s")
+INPUT_NAMES = tuple(INPUT_UNITS)
 FORMAT_VERSION = 1
 
 STANDARD_SETS: dict[str, tuple[int, int]] = {
@@ -95,7 +94,7 @@ def build_dataset(
         "format_version": FORMAT_VERSION,
         "name": name,
         "inputs": list(INPUT_NAMES),
-        "input_units": list(INPUT_UNITS),
+        "input_units": list(INPUT_UNITS.values()),
         "outputs": [p.name for p in spec.probes],
         "output_units": "micrometres, 0-peak 1X amplitude",
         "probe_angles_deg": [float(np.degrees(p.angle)) for p in spec.probes],

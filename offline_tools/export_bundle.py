@@ -24,11 +24,9 @@ import numpy as np
 from edge_runtime.bundle import SCHEMA_VERSION, BundleError, load_bundle, load_schema, sha256_of
 
 from .balance_quality import GRADE_TURBO_COMPRESSOR_MM_S, permissible_unbalance
-from .rotor_model import PARAMETER_NAMES, load_model
+from .rotor_model import INPUT_UNITS, load_model
 
 __all__ = ["build_calibration_json", "export_bundle", "main"]
-
-UNITS = {"magnitude": "kg m", "location": "m", "c_left": "m", "c_right": "m", "speed": "rad/s"}
 
 
 def _tool_version() -> str:
@@ -53,7 +51,7 @@ def build_calibration_json(
 ) -> dict:
     """Assemble calibration.json (schema version 1) from its parts."""
     r = spec.ranges
-    inputs = [{"name": n, "unit": UNITS[n], "low": r[n].low, "high": r[n].high} for n in (*PARAMETER_NAMES, "speed")]
+    inputs = [{"name": n, "unit": u, "low": r[n].low, "high": r[n].high} for n, u in INPUT_UNITS.items()]
     outputs = [{"name": n, "unit": "um", "variance_unit": "um^2"} for n in model_meta.get("outputs", ["q1", "q2"])]
     u_per = permissible_unbalance(spec.total_mass, r["speed"].high, grade_mm_s)
     conv = calib.get("convergence", {})
@@ -154,7 +152,9 @@ def export_bundle(
     calib["_source"] = str(calib_path)
     noise = float(noise_um if noise_um is not None else calib["sensor_noise_um"])
     out.mkdir(parents=True, exist_ok=True)
-    onnx_path = write_onnx(deep_ensemble_to_onnx(model, list(UNITS), [o.output for o in bvs]), out / "ensemble.onnx")
+    onnx_path = write_onnx(
+        deep_ensemble_to_onnx(model, list(INPUT_UNITS), [o.output for o in bvs]), out / "ensemble.onnx"
+    )
     doc = build_calibration_json(
         spec,
         meta,

@@ -61,10 +61,7 @@ def dynamic_coefficients(speed, clearance, load, length, diameter, viscosity):
     Arrays broadcast; speed must be > 0 rad/s (the damping coefficient scales as 1/speed).
     The formulas and the x/y convention are ROSS's `CylindricalBearing` (load along -y).
     """
-    speed = np.asarray(speed, dtype=float)
-    clearance = np.asarray(clearance, dtype=float)
-    e = eccentricity_ratio(modified_sommerfeld(speed, clearance, load, length, diameter, viscosity))
-    k_nd, c_nd = _nondimensional(e)
+    speed, clearance, k_nd, c_nd = _film(speed, clearance, load, length, diameter, viscosity)
     k = (load / clearance)[..., None, None] * k_nd
     c = (load / (clearance * speed))[..., None, None] * c_nd
     return k, c
@@ -75,11 +72,16 @@ def dynamic_stiffness(speed, clearance, load, length, diameter, viscosity):
 
     Because C scales as 1/speed, i w C = i (W / c) b(eps): speed enters only through eps.
     """
+    _, clearance, k_nd, c_nd = _film(speed, clearance, load, length, diameter, viscosity)
+    return (load / clearance)[..., None, None] * (k_nd + 1j * c_nd)
+
+
+def _film(speed, clearance, load, length, diameter, viscosity):
+    """(speed, clearance) as arrays and the non-dimensional coefficients at their eccentricity."""
     speed = np.asarray(speed, dtype=float)
     clearance = np.asarray(clearance, dtype=float)
     e = eccentricity_ratio(modified_sommerfeld(speed, clearance, load, length, diameter, viscosity))
-    k_nd, c_nd = _nondimensional(e)
-    return (load / clearance)[..., None, None] * (k_nd + 1j * c_nd)
+    return (speed, clearance, *_nondimensional(e))
 
 
 def _nondimensional(e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

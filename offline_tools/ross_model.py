@@ -37,7 +37,6 @@ __all__ = [
     "ross_unbalance_response",
     "ross_table_response",
     "ross_modal",
-    "ross_campbell",
 ]
 
 
@@ -239,18 +238,3 @@ def ross_modal(spec: RotorSpec, c_left: float, c_right: float, speed: float, num
         warnings.simplefilter("ignore")
         modal = rotor.run_modal(speed=speed, num_modes=num_modes)
     return np.asarray(modal.wd), np.asarray(modal.log_dec)
-
-
-def ross_campbell(spec: RotorSpec, c_left: float, c_right: float, speeds: np.ndarray, frequencies: int = 8):
-    """Campbell data: damped natural frequencies [rad/s] and log decrements per speed [rad/s].
-
-    Returns (wd, log_dec), each (len(speeds), frequencies). Bearings are rebuilt per speed
-    so their coefficients are the analytic ones at that speed.
-    """
-    wd = np.zeros((len(speeds), frequencies))
-    ld = np.zeros_like(wd)
-    for i, w in enumerate(speeds):
-        f, d = ross_modal(spec, c_left, c_right, float(w), num_modes=2 * frequencies + 4)
-        wd[i] = f[:frequencies]
-        ld[i] = d[:frequencies]
-    return wd, ld

@@ -33,6 +33,7 @@ __all__ = [
     "load_model",
     "default_model_path",
     "PARAMETER_NAMES",
+    "INPUT_UNITS",
 ]
 
 GRAVITY = 9.80665
@@ -41,6 +42,9 @@ GRAVITY = 9.80665
 PARAMETER_NAMES = ("magnitude", "location", "c_left", "c_right")
 """The diagnosed parameter vector, in order: imbalance magnitude [kg m], imbalance axial
 location [m], left and right bearing radial clearance [m]. Speed [rad/s] is the 5th input."""
+
+INPUT_UNITS = {"magnitude": "kg m", "location": "m", "c_left": "m", "c_right": "m", "speed": "rad/s"}
+"""Unit of every model input, in input order (the four parameters, then speed)."""
 
 _NODE_TOL = 1e-9  # m: a disk/bearing/probe position must sit on a node within this
 
@@ -372,9 +376,8 @@ def _parse(doc: dict, sha: str, path: str) -> RotorSpec:
         raise ModelFileError("no [[probes]] given")
 
     ranges = {}
-    units = {"magnitude": "kg m", "location": "m", "c_left": "m", "c_right": "m", "speed": "rad/s"}
     rtab = doc.get("ranges", {})
-    for key, unit in units.items():
+    for key, unit in INPUT_UNITS.items():
         where = f"ranges.{key}"
         pair = rtab.get(key)
         if not isinstance(pair, list) or len(pair) != 2:

@@ -35,3 +35,14 @@ def rig_solver(rig_spec):
     from offline_tools.solver import ImbalanceSolver
 
     return ImbalanceSolver(rig_spec)
+
+
+@pytest.fixture(scope="module")
+def torch_one_thread():
+    """One torch thread for a module: tiny matmuls on a busy 2-core machine spin-wait otherwise."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -16,13 +16,7 @@ from offline_tools.deep_ensemble_training import TrainSettings, member_generator
 TINY = TrainSettings(n_members=3, hidden=(16, 16), batch_size=64, max_epochs=4, patience=10, seed=7)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    # tiny matmuls: one thread avoids OpenMP spin-waits on a busy 2-core machine (10x faster here)
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 
 import pytest
-import torch
 from surrogate_fixtures import synthetic
 
 from offline_tools.deep_ensemble_training import TrainSettings
@@ -13,13 +12,7 @@ from offline_tools.experiment1 import run_experiment
 from offline_tools.gaussian_process import GPSettings
 from offline_tools.gp_memory import gp_memory_bytes
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
 
 def test_tiny_experiment_writes_table_and_figure(tmp_path):

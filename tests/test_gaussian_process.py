@@ -15,12 +15,7 @@ from offline_tools.gp_memory import InsufficientMemoryError, available_memory_by
 TINY = GPSettings(jitter=0.1, max_iter=30, lr=0.1)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
 
 @pytest.fixture(scope="module")

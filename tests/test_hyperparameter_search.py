@@ -5,19 +5,12 @@ from __future__ import annotations
 import json
 
 import pytest
-import torch
 from surrogate_fixtures import synthetic
 
 from offline_tools.deep_ensemble_training import TrainSettings
 from offline_tools.hyperparameter_search import Grid, read_results, run_search
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
 
 def test_tiny_grid_runs_and_resumes(tmp_path):

@@ -143,3 +143,18 @@ def test_bad_speed_and_shapes(solver):
         solver.response(p, np.array([100.0, 5000.0]))
     with pytest.raises(ValueError, match="shape"):
         solver.response(np.ones((2, 3)), np.array([100.0]))
+
+
+@pytest.mark.ross
+def test_damped_modes_equal_ross_modal(spec, solver):
+    """Our lateral modal analysis (Campbell, log decrements) against ROSS run_modal at one speed."""
+    from offline_tools import ross_model
+    from offline_tools.modal_analysis import damped_modes
+
+    wd, ld = damped_modes(solver, 1000.0, 1e-4, 1e-4, n_modes=6)
+    ref_wd, ref_ld = ross_model.ross_modal(spec, 1e-4, 1e-4, 1000.0, num_modes=16)
+    # ROSS also lists axial/torsional modes; each lateral mode of ours must appear in its list
+    for f, d in zip(wd, ld, strict=True):
+        k = int(np.argmin(np.abs(ref_wd - f)))
+        assert ref_wd[k] == pytest.approx(f, rel=1e-6)
+        assert ref_ld[k] == pytest.approx(d, rel=1e-4, abs=1e-6)
