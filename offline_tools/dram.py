@@ -10,8 +10,12 @@ One iteration for one chain at x with proposal covariance Sigma = L L^T:
        a2 = min(1, pi(y2) q1(y2 -> y1) (1 - a1(y2, y1)) / (pi(x) q1(x -> y1) (1 - a1(x, y1)))),
    q1 the first-stage Gaussian density; the second-stage proposal is symmetric in x, y2 and
    cancels. This keeps detailed balance (Mira 2001; Haario et al. 2006, eq. 4).
-3. Burn-in only, every `adapt_interval` iterations: Sigma = s_d Cov(chain so far) + s_d eps I,
-   s_d = 2.4^2 / d (Haario et al. 2001), from running sums (O(d^2) per iteration).
+3. Burn-in only, every `adapt_interval` iterations: Sigma = s_d Cov(chain) + s_d eps I,
+   s_d = 2.4^2 / d (Haario et al. 2001), from running sums (O(d^2) per iteration). Cov is taken
+   over the most recent `adapt_window` share of the burn-in so far (1.0: the whole history as in
+   Haario et al.; the default 0.5 forgets the first half). Why: from dispersed starts the chain's
+   early history is a transient across the prior box, and a covariance that keeps it stays far
+   wider than the posterior, so acceptance collapses once the chain has found its mode.
 After burn-in: plain random-walk Metropolis with each chain's final Sigma.
 
 The sampler works in whatever coordinates the log density takes; give it coordinates of
@@ -40,6 +44,15 @@ class DramSettings:
     dr_scale: float = 0.5
     eps: float = 1e-8  # regularisation of the adapted covariance (in sampler coordinates^2)
     thin: int = 1
+    adapt_window: float = 0.5  # share of the burn-in so far that the adapted covariance uses
+
+    def __post_init__(self) -> None:
+        if self.n_burn < 0 or self.n_keep < 0 or self.adapt_interval < 1 or self.thin < 1:
+            raise ValueError(f"DRAM lengths must be >= 0 and adapt_interval, thin >= 1: {self}")
+        if not 0.0 < self.adapt_window <= 1.0:
+            raise ValueError(f"adapt_window must be in (0, 1], got {self.adapt_window}")
+        if not 0.0 <= self.dr_scale < 1.0:
+            raise ValueError(f"dr_scale must be in [0, 1), got {self.dr_scale}")
 
 
 class DramState(NamedTuple):
@@ -51,6 +64,7 @@ class DramState(NamedTuple):
     sum_x: np.ndarray  # (c, d)
     sum_xx: np.ndarray  # (c, d, d)
     chol: np.ndarray  # (c, d, d) lower Cholesky factor of the proposal covariance
+    marks: tuple = ()  # (n, sum_x, sum_xx) at past adaptations: window sums are differences
 
 
 class StepInfo(NamedTuple):
@@ -68,7 +82,23 @@ def init(x0: np.ndarray, logdensity: LogDensity, cov0: np.ndarray) -> DramState:
         bad = np.flatnonzero(~np.isfinite(logp))
         raise ValueError(f"starting points {bad.tolist()} have zero density (outside the prior support?)")
     cov0 = np.broadcast_to(np.asarray(cov0, dtype=float), (c, d, d))
-    return DramState(x0, logp, 1, x0.copy(), np.einsum("ci,cj->cij", x0, x0), np.linalg.cholesky(cov0))
+    sxx = np.einsum("ci,cj->cij", x0, x0)
+    return DramState(x0, logp, 1, x0.copy(), sxx, np.linalg.cholesky(cov0), ((0, np.zeros_like(x0), 0 * sxx),))
+
+
+def _cholesky_or_keep(cov: np.ndarray, previous: np.ndarray) -> np.ndarray:
+    """Cholesky factors of (c, d, d) covariances; a chain whose covariance is not positive definite
+    (it has not moved yet) keeps its previous factor, the others still adapt."""
+    try:
+        return np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        out = previous.copy()
+        for k in range(cov.shape[0]):
+            try:
+                out[k] = np.linalg.cholesky(cov[k])
+            except np.linalg.LinAlgError:
+                pass
+        return out
 
 
 def _log_q(a: np.ndarray, b: np.ndarray, chol: np.ndarray) -> np.ndarray:
@@ -127,16 +157,22 @@ def step(
     n = state.n + 1
     sum_x = state.sum_x + x_new
     sum_xx = state.sum_xx + np.einsum("ci,cj->cij", x_new, x_new)
-    if burn_in and (iteration + 1) % settings.adapt_interval == 0 and n > d + 1:
-        mean = sum_x / n
-        cov = (sum_xx - n * np.einsum("ci,cj->cij", mean, mean)) / (n - 1)
-        sd = 2.4**2 / d
-        prop = sd * cov + sd * settings.eps * np.eye(d)
-        try:
-            chol = np.linalg.cholesky(prop)
-        except np.linalg.LinAlgError:
-            pass  # a chain that has not moved yet keeps its previous proposal
-    return DramState(x_new, lp_new, n, sum_x, sum_xx, chol), StepInfo(acc1, acc2, tried2)
+    marks = state.marks
+    if burn_in and (iteration + 1) % settings.adapt_interval == 0:
+        marks = (*marks, (n, sum_x, sum_xx))
+        # the window starts at the latest mark at or before (1 - adapt_window) n
+        start = max(k for k, m in enumerate(marks) if m[0] <= (1.0 - settings.adapt_window) * n)
+        n0, sx0, sxx0 = marks[start]
+        nw = n - n0
+        if nw > d + 1:
+            mean = (sum_x - sx0) / nw
+            cov = (sum_xx - sxx0 - nw * np.einsum("ci,cj->cij", mean, mean)) / (nw - 1)
+            sd = 2.4**2 / d
+            prop = sd * cov + sd * settings.eps * np.eye(d)
+            chol = _cholesky_or_keep(prop, chol)
+        if start > 0:
+            marks = marks[start:]  # older marks can never start a window again (n only grows)
+    return DramState(x_new, lp_new, n, sum_x, sum_xx, chol, marks), StepInfo(acc1, acc2, tried2)
 
 
 @dataclass

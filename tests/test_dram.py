@@ -31,16 +31,24 @@ def test_log_alpha2_equals_the_formula():
 
 
 def _check_moments(res, mean, cov, names):
-    draws = res.samples.reshape(-1, res.samples.shape[-1])
+    """Means and covariances within Monte Carlo error, each from the ESS of its own series.
+
+    The error of a second moment is sd(z) / sqrt(ESS(z)) for z = (x_i - m_i)(x_j - m_j): for a
+    heavy-tailed marginal (the banana's x2) that is several times sqrt(2 / ESS(x)) sigma^2.
+    """
+    import arviz as az
+
     conv = diagnose(res.samples, names, ess_min=200)
     assert conv.converged, conv.problems()
-    ess = conv.ess_bulk
-    se = np.sqrt(np.diag(cov) / ess)
-    assert np.all(np.abs(draws.mean(axis=0) - mean) < 4.5 * se)
-    emp = np.cov(draws.T)
-    sd = np.sqrt(np.diag(cov))
-    # covariance in correlation units, Monte Carlo error ~ sqrt(2/ESS)
-    assert np.all(np.abs((emp - cov) / np.outer(sd, sd)) < 6 * np.sqrt(2 / ess.min()))
+    x = res.samples  # (chains, draws, d)
+    d = x.shape[-1]
+    se_mean = np.sqrt(np.diag(cov) / conv.ess_bulk)
+    assert np.all(np.abs(x.reshape(-1, d).mean(axis=0) - mean) < 4.5 * se_mean)
+    for i in range(d):
+        for j in range(i, d):
+            z = (x[..., i] - mean[i]) * (x[..., j] - mean[j])
+            se = z.std() / np.sqrt(float(az.ess(z, method="mean")))
+            assert abs(z.mean() - cov[i, j]) < 4.5 * se, (names[i], names[j], z.mean(), cov[i, j], se)
 
 
 def test_correlated_gaussian():
@@ -95,3 +103,29 @@ def test_unconverged_run_is_flagged():
     conv = diagnose(stuck, ("p",))
     assert not conv.converged
     assert "R-hat" in conv.problems()[0]
+
+
+def test_adaptation_window_forgets_the_transient():
+    """From a far start the early history is a transient; the windowed covariance ends near the
+    optimal 2.4^2/d Sigma, the whole-history one (adapt_window=1, Haario 2001) far wider."""
+    sd = 0.01
+
+    def logp(x):
+        return -0.5 * np.sum((x / sd) ** 2, axis=1)
+
+    final = {}
+    for w in (0.5, 1.0):
+        rng = np.random.default_rng(5)
+        res = sample(
+            logp, np.full((2, 2), 0.5), 0.01 * np.eye(2), rng, DramSettings(n_burn=3000, n_keep=10, adapt_window=w)
+        )
+        final[w] = np.sqrt(np.diagonal(res.final_cov, axis1=1, axis2=2) / (2.4**2 / 2)) / sd  # in target sds
+    assert np.all((final[0.5] > 0.7) & (final[0.5] < 1.4)), final
+    assert np.all(final[1.0] > 1.5 * final[0.5]), final
+
+
+def test_settings_are_checked():
+    with pytest.raises(ValueError, match="adapt_window"):
+        DramSettings(adapt_window=0.0)
+    with pytest.raises(ValueError, match="dr_scale"):
+        DramSettings(dr_scale=1.5)
