@@ -86,7 +86,7 @@ def run_benchmark(
     y = synthetic_runup(solver, cfg.truth, cfg.speeds, noise, np.random.default_rng(cfg.seed))
     like = RunupLikelihood(predict, cfg.speeds, y, noise, cfg.priors, "bvs", bvs)
     rng = np.random.default_rng(cfg.seed + 1)
-    starts = dispersed_starts(like, cfg.chains, rng)  # both samplers start here
+    starts = dispersed_starts(like, cfg.chains, rng, cfg.start_candidates)  # both samplers start here
 
     t0 = time.perf_counter()
     ours = calibrate_once(like, cfg, rng, x0=starts)

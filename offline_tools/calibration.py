@@ -26,6 +26,7 @@ import numpy as np
 
 from edge_runtime.variance_scaling import BinwiseVarianceScaler
 
+from .dram import DramSettings
 from .rotor_model import PARAMETER_NAMES
 
 __all__ = ["Priors", "CalibrationConfig", "RunupLikelihood", "load_calibration_config", "VARIANCE_MODES"]
@@ -63,6 +64,8 @@ class CalibrationConfig:
     dr_scale: float = 0.5
     seed: int = 0
     ess_min: float = 400.0
+    adapt_window: float = 0.5
+    start_candidates: int = 1000
     extra: dict = field(default_factory=dict)
 
 
@@ -90,7 +93,7 @@ def load_calibration_config(path: str | Path) -> CalibrationConfig:
         raise ValueError(f"{path}: run-up speeds must be > 0 rad/s")
     if not noise or min(noise) <= 0:
         raise ValueError(f"{path}: noise levels must be > 0 um")
-    return CalibrationConfig(
+    cfg = CalibrationConfig(
         priors=Priors(low, high),
         truth=truth,
         speeds=speeds,
@@ -102,8 +105,17 @@ def load_calibration_config(path: str | Path) -> CalibrationConfig:
         dr_scale=float(s.get("dr_scale", 0.5)),
         seed=int(s.get("seed", 0)),
         ess_min=float(s.get("ess_min", 400.0)),
+        adapt_window=float(s.get("adapt_window", 0.5)),
+        start_candidates=int(s.get("start_candidates", 1000)),
         extra={k: v for k, v in doc.items() if k not in {"priors", "truth", "runup", "noise", "sampler"}},
     )
+    try:
+        DramSettings(cfg.n_burn, cfg.n_keep, cfg.adapt_interval, cfg.dr_scale, adapt_window=cfg.adapt_window)
+    except ValueError as err:
+        raise ValueError(f"{path}: [sampler] {err}") from err
+    if cfg.chains < 1 or cfg.start_candidates < 1:
+        raise ValueError(f"{path}: [sampler] chains and start_candidates must be >= 1")
+    return cfg
 
 
 class RunupLikelihood:

@@ -41,15 +41,36 @@ INITIAL_PROPOSAL_VAR = 0.05**2
 """Initial random-walk variance per parameter, in unit-cube coordinates (5 % of each prior width)."""
 
 
-def dispersed_starts(like: RunupLikelihood, chains: int, rng: np.random.Generator) -> np.ndarray:
-    """Starting points (chains, 4) uniform in the middle 80 % of the prior box (unit cube), density > 0."""
+def dispersed_starts(
+    like: RunupLikelihood, chains: int, rng: np.random.Generator, candidates: int = 1000, batch: int = 500
+) -> np.ndarray:
+    """Starting points (chains, 4) in the unit cube: per chain, the best of `candidates` points drawn
+    uniformly from the middle 80 % of the prior box (candidates=1: plain uniform dispersed starts).
+
+    Why not plain uniform starts: the run-up likelihood has a minor mode (imbalance near the
+    last impeller, ~1.05 m) whose log density is >800 below the main one in every configuration
+    measured (docs/calibration.md), i.e. no posterior mass, but a random walk that starts in its
+    basin never leaves it. Each chain's candidates are its own draws, so the starts stay
+    dispersed (and R-hat keeps its meaning within the main basin).
+    """
     d = len(PARAMETER_NAMES)
-    x0 = rng.uniform(0.1, 0.9, size=(chains, d))
-    for _ in range(1000):
-        bad = ~np.isfinite(like(x0))
-        if not bad.any():
-            break
-        x0[bad] = rng.uniform(0.1, 0.9, size=(int(bad.sum()), d))
+    if candidates < 1:
+        raise ValueError(f"start candidates must be >= 1, got {candidates}")
+    x0 = np.empty((chains, d))
+    for c in range(chains):
+        best, best_lp = None, -np.inf
+        for _ in range(1000):  # until a candidate has positive density
+            for k in range(0, candidates, batch):
+                u = rng.uniform(0.1, 0.9, size=(min(batch, candidates - k), d))
+                lp = like(u)
+                i = int(np.argmax(lp))
+                if lp[i] > best_lp:
+                    best, best_lp = u[i], lp[i]
+            if best is not None:
+                break
+        if best is None:
+            raise ValueError("no starting point with positive density found in the middle of the prior box")
+        x0[c] = best
     return x0
 
 
@@ -58,9 +79,13 @@ def calibrate_once(
 ) -> DramResult:
     """DRAM from `x0` (unit cube), by default dispersed starts drawn from `rng`."""
     if x0 is None:
-        x0 = dispersed_starts(like, cfg.chains, rng)
+        x0 = dispersed_starts(like, cfg.chains, rng, cfg.start_candidates)
     settings = DramSettings(
-        n_burn=cfg.n_burn, n_keep=cfg.n_keep, adapt_interval=cfg.adapt_interval, dr_scale=cfg.dr_scale
+        n_burn=cfg.n_burn,
+        n_keep=cfg.n_keep,
+        adapt_interval=cfg.adapt_interval,
+        dr_scale=cfg.dr_scale,
+        adapt_window=cfg.adapt_window,
     )
     return sample(like, x0, INITIAL_PROPOSAL_VAR * np.eye(x0.shape[1]), rng, settings, progress=progress)
 
@@ -177,7 +202,8 @@ def run_experiment(
                 else (None, None)
             )
             t0 = time.perf_counter()
-            res = calibrate_once(like, cfg, rng, progress=update)
+            x0 = dispersed_starts(like, cfg.chains, rng, cfg.start_candidates)
+            res = calibrate_once(like, cfg, rng, progress=update, x0=x0)
             if bar is not None:
                 bar.close()
             theta = cfg.priors.from_unit(res.samples).reshape(-1, len(PARAMETER_NAMES))
@@ -190,7 +216,26 @@ def run_experiment(
             if not conv.converged:
                 log(f"WARNING: run noise={noise} um mode={mode} did NOT converge: " + "; ".join(conv.problems()))
             result = calibration_result(
-                theta, res, conv, noise, mode, {**(meta or {}), "wall_total_s": time.perf_counter() - t0}
+                theta,
+                res,
+                conv,
+                noise,
+                mode,
+                {
+                    **(meta or {}),
+                    "wall_total_s": time.perf_counter() - t0,
+                    "starts": cfg.priors.from_unit(x0).tolist(),
+                    "sampler": {
+                        "chains": cfg.chains,
+                        "n_burn": cfg.n_burn,
+                        "n_keep": cfg.n_keep,
+                        "adapt_interval": cfg.adapt_interval,
+                        "adapt_window": cfg.adapt_window,
+                        "dr_scale": cfg.dr_scale,
+                        "start_candidates": cfg.start_candidates,
+                        "seed": cfg.seed,
+                    },
+                },
             )
             name = f"noise{noise:g}_{mode}"
             (out / f"{name}.json").write_text(json.dumps(result, indent=2))

@@ -71,3 +71,24 @@ def test_bvs_mode_needs_calibrators():
         RunupLikelihood(fake_predict, np.ones(3), np.ones((3, 2)), 0.01, pri, "bvs", None)
     with pytest.raises(ValueError, match="variance mode"):
         RunupLikelihood(fake_predict, np.ones(3), np.ones((3, 2)), 0.01, pri, "exact")
+
+
+def test_starts_avoid_a_minor_mode():
+    """Best-of-N starts: a minor mode 1000 log units down whose basin is half the box catches
+    uniform starts, never the best of 1000 candidates; the chains' starts still differ."""
+    from offline_tools.calibration_experiment import dispersed_starts
+
+    def like(u):
+        u = np.atleast_2d(u)
+        main = -0.5 * np.sum(((u - 0.3) / 0.05) ** 2, axis=1)
+        minor = -1000.0 - 0.5 * np.sum(((u - 0.75) / 0.05) ** 2, axis=1)
+        return np.where(u[:, 0] < 0.5, main, minor)
+
+    rng = np.random.default_rng(0)
+    plain = dispersed_starts(like, 50, rng, candidates=1)
+    assert np.mean(like(plain) < -900) > 0.3  # about half the uniform starts land in the minor basin
+    best = dispersed_starts(like, 8, rng, candidates=1000)
+    assert np.all(like(best) > -900)
+    assert len({tuple(r) for r in best.round(6)}) == 8
+    with pytest.raises(ValueError, match="candidates"):
+        dispersed_starts(like, 2, rng, candidates=0)
