@@ -112,6 +112,8 @@ def _de_settings(args: argparse.Namespace, **over):
         hidden=(args.width,) * args.layers,
         batch_size=args.batch or 256,
         max_epochs=args.max_epochs,
+        patience=args.patience,
+        min_delta=args.min_delta,
         linear_in_magnitude=getattr(args, "linear_in_magnitude", False),
         seed=args.seed,
         mode=getattr(args, "mode", "batched"),
@@ -190,7 +192,9 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     from .deep_ensemble_training import TrainSettings
 
     grid = Grid(_ints(args.layers), _ints(args.widths), _ints(args.batches), _ints(args.members_grid))
-    base = TrainSettings(max_epochs=args.max_epochs, seed=args.seed)  # architecture comes from the grid
+    base = TrainSettings(
+        max_epochs=args.max_epochs, patience=args.patience, min_delta=args.min_delta, seed=args.seed
+    )  # architecture comes from the grid
     summary = run_search(_load(args, "train"), _load(args, "test"), args.results, grid, base, log=_log)
     print(json.dumps(summary))
     return 0
@@ -252,6 +256,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from .cli_stage2 import bench_dram
 
         return bench_dram(args)
+    if args.what == "bundle":
+        from .cli_stage2 import bench_bundle
+
+        return bench_bundle(args)
     raise SystemExit(f"offline-tools bench: unknown benchmark {args.what!r}")
 
 
@@ -284,9 +292,9 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="benchmarks; each prints one JSON object as its last stdout line")
     b.add_argument(
         "what",
-        choices=["simulator", "surrogate", "uq", "dram"],
+        choices=["simulator", "surrogate", "uq", "dram", "bundle"],
         help="simulator: ROSS vs our exact solver; surrogate: DE vs GP; uq: raw vs BVS variance; "
-        "dram: our DRAM vs pymcmcstat",
+        "dram: our DRAM vs pymcmcstat; bundle: candidate ensembles for the default bundle",
     )
     model_arg(b)
     b.add_argument("--cases", type=int, default=20, help="simulator: random cases cross-checked against ROSS")
@@ -358,6 +366,13 @@ def surrogate_args(sp, members=10, width=256, layers=3, max_epochs=1000, batch=T
         if batch:
             sp.add_argument("--batch", type=int, default=256, help="batch size (default 256)")
     sp.add_argument("--max-epochs", type=int, default=max_epochs, help=f"epoch limit (default {max_epochs})")
+    sp.add_argument("--patience", type=int, default=10, help="early stopping: epochs without improvement (default 10)")
+    sp.add_argument(
+        "--min-delta",
+        type=float,
+        default=1e-4,
+        help="early stopping: least improvement of the normalised validation MSE that counts (default 1e-4)",
+    )
 
 
 def gp_args(sp, gp_fit_points=None) -> None:
