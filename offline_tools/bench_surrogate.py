@@ -22,7 +22,7 @@ from .deep_ensemble_training import TrainSettings, train_ensemble
 from .gaussian_process import JITTERS, GPSettings, GPSurrogate, train_gp
 from .surrogate_eval import PeakMemory, accuracy, query_rows, query_time, rmse
 
-__all__ = ["measure_de", "measure_gp", "measure_speedup", "run_benchmark"]
+__all__ = ["measure_de", "measure_gp", "measure_speedup", "onnx_query_s", "run_benchmark"]
 
 
 def measure_de(train: Dataset, test: Dataset, s: TrainSettings, prefix: str = "de", repeats: int = 200):
@@ -80,6 +80,24 @@ def measure_gp(
     return best, rec
 
 
+def onnx_query_s(model: DeepEnsemble, X_query: np.ndarray, repeats: int = 200) -> float:
+    """Mean wall time (s) of one query through the ensemble's ONNX graph, onnxruntime on one thread."""
+    from edge_runtime.bundle import make_session
+
+    from .onnx_export import deep_ensemble_to_onnx
+    from .rotor_model import INPUT_UNITS
+
+    outputs = list(getattr(model, "metadata", {}).get("outputs") or [f"q{j + 1}" for j in range(model.n_outputs)])
+    sess = make_session(deep_ensemble_to_onnx(model, list(INPUT_UNITS), outputs).SerializeToString(), 1)
+    feed = {"x": X_query.astype(np.float32)}
+    for _ in range(3):
+        sess.run(None, feed)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        sess.run(None, feed)
+    return (time.perf_counter() - t0) / repeats
+
+
 def _max_weight_diff(a: DeepEnsemble, b: DeepEnsemble) -> float:
     return max(
         float((p - q).abs().max()) for p, q in zip(a.state_dict().values(), b.state_dict().values(), strict=True)
@@ -114,12 +132,14 @@ def run_benchmark(
     t0 = time.perf_counter()
     say = log or (lambda m: None)
     out: dict = {"n_train": len(train), "n_test": len(test), "torch_threads_train": torch.get_num_threads()}
-    _, rec = measure_de(train, test, replace(de, linear_in_magnitude=False), "de")
+    model, rec = measure_de(train, test, replace(de, linear_in_magnitude=False), "de")
     out.update(rec)
+    out["de_onnx_query_s"] = onnx_query_s(model, query_rows(test))
     say(f"DE: {rec['de_rmse_q1_um']:.4f} / {rec['de_rmse_q2_um']:.4f} um, {rec['de_train_s']:.0f} s")
     if linear:
-        _, rec = measure_de(train, test, replace(de, linear_in_magnitude=True), "de_linear")
+        lin, rec = measure_de(train, test, replace(de, linear_in_magnitude=True), "de_linear")
         out.update(rec)
+        out["de_linear_onnx_query_s"] = onnx_query_s(lin, query_rows(test))
         say(f"DE linear: {rec['de_linear_rmse_q1_um']:.4f} / {rec['de_linear_rmse_q2_um']:.4f} um")
     if speedup_epochs > 0:
         out.update(measure_speedup(train, de, speedup_epochs))
@@ -128,11 +148,19 @@ def run_benchmark(
     out.update(rec)
     ratio = [out["gp_rmse_q1_um"] / out["de_rmse_q1_um"], out["gp_rmse_q2_um"] / out["de_rmse_q2_um"]]
     out["rmse_ratio_gp_over_de"] = ratio
-    out["query_speedup"] = out["gp_query_s"] / out["de_query_s"]
+    out["query_speedup"] = out["gp_query_s"] / out["de_query_s"]  # both through torch, one thread
+    # the DE as the edge runs it (onnxruntime, one thread); the GP has no such deployment path
+    out["query_speedup_onnx"] = out["gp_query_s"] / out["de_onnx_query_s"]
     out["targets_met"] = {
         "rmse_ratio_ge_2": bool(min(ratio) >= 2),
         "query_speedup_ge_1000": bool(out["query_speedup"] >= 1000),
     }
+    if linear:
+        lr = [out["gp_rmse_q1_um"] / out["de_linear_rmse_q1_um"], out["gp_rmse_q2_um"] / out["de_linear_rmse_q2_um"]]
+        out["rmse_ratio_gp_over_de_linear"] = lr
+        out["query_speedup_linear"] = out["gp_query_s"] / out["de_linear_query_s"]
+        out["targets_met"]["linear_rmse_ratio_ge_2"] = bool(min(lr) >= 2)
+        out["targets_met"]["linear_query_speedup_ge_1000"] = bool(out["query_speedup_linear"] >= 1000)
     out["de_settings"] = de.to_dict()
     out["gp_settings"] = gp.to_dict()
     out["wall_s"] = time.perf_counter() - t0
