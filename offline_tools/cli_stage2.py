@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["add_parsers", "add_bench_args", "bench_uq", "bench_dram", "onnx_predictor"]
+__all__ = ["add_parsers", "add_bench_args", "bench_uq", "bench_dram", "bench_bundle", "onnx_predictor"]
 
 DEFAULT_DATA = Path("data/six_stage_compressor")
 
@@ -221,6 +221,26 @@ def bench_dram(args: argparse.Namespace) -> int:
     return 0
 
 
+def bench_bundle(args: argparse.Namespace) -> int:
+    """Entry for `offline-tools bench bundle`: measure candidate ensembles, pick the default."""
+    from .bundle_selection import choose, evaluate_candidate, markdown_table
+    from .dataset import load_dataset
+
+    if not args.candidates:
+        raise ValueError("bench bundle needs --candidates DIR[,DIR...] (trained ensembles with bvs.json)")
+    test = load_dataset(Path(args.test or DEFAULT_DATA / "test_10k.npz"))
+    rows = []
+    for d in args.candidates.split(","):
+        print(f"measuring {d}", file=sys.stderr)
+        rows.append(evaluate_candidate(d, test, repeats=args.latency_repeats))
+    chosen = choose(rows, max_bytes=int(args.max_onnx_mb * 1e6), max_latency_ms=args.max_latency_ms)
+    outputs = [k.removeprefix("rmse_").removesuffix("_um") for k in rows[0] if k.startswith("rmse_")]
+    if args.table:
+        Path(args.table).write_text(markdown_table(rows, outputs, chosen["candidate"]))
+    print(json.dumps({"chosen": chosen["candidate"], "candidates": rows}))
+    return 0
+
+
 def add_bench_args(b) -> None:
     """Flags `bench uq` and `bench dram` need (the `bench` parser is shared by all benchmarks; its
     `--test` comes from the surrogate benchmark's data options)."""
@@ -234,3 +254,8 @@ def add_bench_args(b) -> None:
     b.add_argument("--ref-venv", default="runs/venv-pymcmcstat", help="dram: pymcmcstat environment (made if absent)")
     b.add_argument("--n-burn", type=int, default=5000, help="dram: burn-in per chain, both samplers")
     b.add_argument("--n-keep", type=int, default=5000, help="dram: kept draws per chain, both samplers")
+    b.add_argument("--candidates", help="bundle: comma-separated deep-ensemble directories (each with bvs.json)")
+    b.add_argument("--latency-repeats", type=int, default=2000, help="bundle: timed onnxruntime calls per batch size")
+    b.add_argument("--max-onnx-mb", type=float, default=5.0, help="bundle: largest ensemble.onnx allowed, MB")
+    b.add_argument("--max-latency-ms", type=float, default=5.0, help="bundle: slowest filter-batch call allowed, ms")
+    b.add_argument("--table", help="bundle: also write the Markdown selection table here")

@@ -179,3 +179,29 @@ def test_edge_validator_agrees_with_jsonschema(bundle_dir):
             ours = False
         ref = jsonschema.Draft202012Validator(schema).is_valid(d)
         assert ours == ref, mutate
+
+
+def test_candidate_measurement_and_choice(bundle_dir):
+    """`bench bundle`'s measurement on a tiny ensemble: accuracy, ENCE, latency, ONNX == torch."""
+    from offline_tools.bundle_selection import FILTER_BATCH, choose, evaluate_candidate, markdown_table
+    from offline_tools.dataset import Dataset  # noqa: F401 - only its fields are used below
+
+    out, model, X = bundle_dir
+    de = out.parent / "de"
+
+    class _Test:  # the two fields evaluate_candidate reads
+        pass
+
+    test = _Test()
+    test.X = X
+    test.Y = model.predict(X)[0] + 0.01  # a known constant error of 0.01 um
+    row = evaluate_candidate(de, test, repeats=20)
+    assert row["rmse_q1_um"] == pytest.approx(0.01, rel=1e-3) and row["rmse_q2_um"] == pytest.approx(0.01, rel=1e-3)
+    assert row["onnx_vs_torch_max_rel_mean"] <= 1e-5
+    assert row["latency_batch1_ms"] > 0 and row[f"latency_batch{FILTER_BATCH}_ms"] > 0
+    assert row["ence_bvs_q1"] >= 0 and row["test_rows"] == X.shape[0]
+    slow = {**row, "candidate": "slow", "nrmse_mean": 0.0, f"latency_batch{FILTER_BATCH}_ms": 1e3}
+    assert choose([row, slow])["candidate"] == str(de)  # the more accurate one is too slow
+    with pytest.raises(ValueError, match="no candidate"):
+        choose([slow])
+    assert "(chosen)" in markdown_table([row], ["q1", "q2"], chosen=str(de))

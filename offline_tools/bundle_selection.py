@@ -1,0 +1,119 @@
+"""`offline-tools bench bundle`: measure candidate ensembles for the default bundle.
+
+For each candidate (a trained deep-ensemble directory with its `bvs.json` from `offline-tools
+uq`) on the common test set, through the ONNX graph the edge would run:
+
+- test RMSE per output (micrometres) and normalised by the output's standard deviation;
+- ENCE per output with the raw and with the BVS-corrected variance (40 equal-count bins);
+- onnxruntime latency, one thread, at batch 1 and at the batch the online filter evaluates
+  per frame (`FILTER_BATCH`), median of many calls after warm-up (milliseconds);
+- the size of `ensemble.onnx` (bytes);
+- equivalence of the ONNX graph with the torch ensemble on every test row: the largest
+  relative difference of the mean and of the variance, relative to each element with a floor
+  of 1e-6 of the output's largest value (amplitudes near zero imbalance are ~0).
+
+Selection rule (`choose`): among candidates whose graph fits `max_bytes` and whose
+filter-batch latency fits `max_latency_ms`, the one with the lowest mean normalised RMSE.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["FILTER_BATCH", "evaluate_candidate", "choose", "markdown_table"]
+
+FILTER_BATCH = 5
+"""Rows the online filter evaluates per frame: the state (magnitude, location) and its +-h
+perturbations for a central-difference Jacobian, 1 + 2 x 2."""
+
+
+def _latency_ms(sess, x: np.ndarray, repeats: int) -> float:
+    feed = {"x": x.astype(np.float32)}
+    for _ in range(20):
+        sess.run(None, feed)
+    t = np.empty(repeats)
+    for k in range(repeats):
+        t0 = time.perf_counter()
+        sess.run(None, feed)
+        t[k] = time.perf_counter() - t0
+    return float(np.median(t) * 1e3)
+
+
+def _rel_diff(a: np.ndarray, b: np.ndarray) -> float:
+    floor = 1e-6 * np.abs(b).max(axis=0, keepdims=True)
+    return float(np.max(np.abs(a - b) / np.maximum(np.abs(b), floor)))
+
+
+def evaluate_candidate(de_dir: str | Path, test, repeats: int = 2000, eval_bins: int = 40) -> dict:
+    """Measure one candidate on `test` (a Dataset); see the module docstring."""
+    from edge_runtime.bundle import make_session
+
+    from .deep_ensemble import load_ensemble
+    from .onnx_export import deep_ensemble_to_onnx
+    from .rotor_model import INPUT_UNITS
+    from .surrogate_eval import single_thread
+    from .uncertainty_metrics import ence
+    from .uq_experiment import load_calibrators
+
+    de_dir = Path(de_dir)
+    model = load_ensemble(de_dir)
+    bvs = load_calibrators(de_dir / "bvs.json")
+    blob = deep_ensemble_to_onnx(model, list(INPUT_UNITS), [c.output for c in bvs]).SerializeToString()
+    sess = make_session(blob, threads=1)
+    mean, var = (a.astype(np.float64) for a in sess.run(["mean", "var"], {"x": test.X.astype(np.float32)}))
+    with single_thread():
+        t_mean, t_var = model.predict(test.X)
+    row: dict = {"candidate": str(de_dir), "architecture": model.architecture(), "onnx_bytes": len(blob)}
+    for j, cal in enumerate(bvs):
+        y, m, v = test.Y[:, j], mean[:, j], np.maximum(var[:, j], 1e-12)
+        rmse = float(np.sqrt(np.mean((y - m) ** 2)))
+        row[f"rmse_{cal.output}_um"] = rmse
+        row[f"nrmse_{cal.output}"] = rmse / float(np.std(y))
+        row[f"ence_raw_{cal.output}"] = ence(y, m, v, eval_bins)
+        row[f"ence_bvs_{cal.output}"] = ence(y, m, cal.transform(v), eval_bins)
+    row["nrmse_mean"] = float(np.mean([row[f"nrmse_{c.output}"] for c in bvs]))
+    row["onnx_vs_torch_max_rel_mean"] = _rel_diff(mean, t_mean)
+    row["onnx_vs_torch_max_rel_var"] = _rel_diff(var, t_var)
+    row["test_rows"] = int(test.X.shape[0])
+    row["latency_batch1_ms"] = _latency_ms(sess, test.X[:1], repeats)
+    row[f"latency_batch{FILTER_BATCH}_ms"] = _latency_ms(sess, test.X[:FILTER_BATCH], repeats)
+    return row
+
+
+def choose(rows: list[dict], max_bytes: int = 5_000_000, max_latency_ms: float = 5.0) -> dict:
+    """The candidate to ship (see the module docstring); ValueError when none qualifies."""
+    key = f"latency_batch{FILTER_BATCH}_ms"
+    ok = [r for r in rows if r["onnx_bytes"] <= max_bytes and r[key] <= max_latency_ms]
+    if not ok:
+        raise ValueError(f"no candidate fits {max_bytes} bytes and {max_latency_ms} ms at batch {FILTER_BATCH}")
+    return min(ok, key=lambda r: (r["nrmse_mean"], r[key]))
+
+
+def markdown_table(rows: list[dict], outputs: list[str], chosen: str | None = None) -> str:
+    """The selection table for docs/bundle.md."""
+    head = ["candidate", "members x layers x width", "linear in m", "ONNX [kB]"]
+    for o in outputs:
+        head += [f"RMSE {o} [um]", f"ENCE {o} raw -> BVS"]
+    head += ["batch 1 [ms]", f"batch {FILTER_BATCH} [ms]", "ONNX vs torch (max rel.)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        a = r["architecture"]
+        name = Path(r["candidate"]).name + (" **(chosen)**" if r["candidate"] == chosen else "")
+        cells = [
+            name,
+            f"{a['n_members']} x {len(a['hidden'])} x {a['hidden'][0]}",
+            "yes" if a.get("linear_in_magnitude") else "no",
+            f"{r['onnx_bytes'] / 1e3:.0f}",
+        ]
+        for o in outputs:
+            cells += [f"{r[f'rmse_{o}_um']:.4f}", f"{r[f'ence_raw_{o}']:.3f} -> {r[f'ence_bvs_{o}']:.3f}"]
+        cells += [
+            f"{r['latency_batch1_ms']:.3f}",
+            f"{r[f'latency_batch{FILTER_BATCH}_ms']:.3f}",
+            f"{max(r['onnx_vs_torch_max_rel_mean'], r['onnx_vs_torch_max_rel_var']):.1e}",
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
