@@ -26,7 +26,15 @@ from .rotor_model import INPUT_UNITS as UNITS
 from .rotor_model import PARAMETER_NAMES, RotorSpec
 from .solver import ImbalanceSolver
 
-__all__ = ["synthetic_runup", "calibrate_once", "posterior_summary", "calibration_result", "run_experiment"]
+__all__ = [
+    "synthetic_runup",
+    "calibrate_once",
+    "posterior_summary",
+    "calibration_result",
+    "run_experiment",
+    "merge_reports",
+    "report_markdown",
+]
 
 
 def synthetic_runup(
@@ -267,7 +275,63 @@ def run_experiment(
         )
     report["complete"] = not interrupted
     (out / "report.json").write_text(json.dumps(report, indent=2))
+    (out / "report.md").write_text(report_markdown(report))
     return report
+
+
+def merge_reports(reports: list[dict]) -> dict:
+    """One report from several `report.json` of the same configuration (e.g. one per noise level,
+    run in parallel); ValueError if their priors, truth or run-up differ."""
+    if not reports:
+        raise ValueError("no reports to merge")
+    base = reports[0]["config"]
+    merged = {"runs": {}, "config": base, "complete": True}
+    for r in reports:
+        for k in ("priors_low", "priors_high", "truth", "speeds"):
+            if r["config"][k] != base[k]:
+                raise ValueError(f"reports differ in {k}; they are not one experiment")
+        merged["runs"].update(r["runs"])
+        merged["complete"] = merged["complete"] and r.get("complete", True)
+    return merged
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.4g}"
+
+
+def report_markdown(report: dict) -> str:
+    """Tables of the experiment: posterior vs truth, convergence and cost, coverage of (c) vs (a)."""
+    truth = dict(zip(PARAMETER_NAMES, report["config"]["truth"], strict=True))
+    lines = [
+        "| run | parameter | truth | mean | std | 95 % interval | truth inside | (mean - truth) / std |",
+        "|---|---|---:|---:|---:|---|---|---:|",
+    ]
+    cover: dict[str, list] = {}
+    for name, r in report["runs"].items():
+        for p in PARAMETER_NAMES:
+            s = r["summary"][p]
+            z = (s["mean"] - truth[p]) / s["std"] if s["std"] > 0 else float("inf")
+            inside = r["truth_in_95"][p]
+            cover.setdefault(name, []).append((inside, abs(z)))
+            lines.append(
+                f"| {name} | {p} [{s['unit']}] | {_fmt(truth[p])} | {_fmt(s['mean'])} | {_fmt(s['std'])} | "
+                f"[{_fmt(s['q2.5'])}, {_fmt(s['q97.5'])}] | {'yes' if inside else 'NO'} | {z:+.2f} |"
+            )
+    lines += [
+        "",
+        "| run | converged | max R-hat | min bulk ESS | acceptance after burn-in (per chain) | "
+        "iterations/s (all chains) | wall [s] | truths inside 95 % | max abs (mean - truth) / std |",
+        "|---|---|---:|---:|---|---:|---:|---:|---:|",
+    ]
+    for name, r in report["runs"].items():
+        acc = " ".join(f"{a:.2f}" for a in r["acceptance_kept"])
+        ins = sum(c[0] for c in cover[name])
+        zmax = max(c[1] for c in cover[name])
+        lines.append(
+            f"| {name} | {'yes' if r['converged'] else '**NO**'} | {r['rhat_max']:.4f} | {r['ess_bulk_min']:.0f} | "
+            f"{acc} | {r['iterations_per_s']:.0f} | {r['wall_s']:.0f} | {ins} / {len(PARAMETER_NAMES)} | {zmax:.1f} |"
+        )
+    return "\n".join(lines) + "\n"
 
 
 def with_lengths(cfg: CalibrationConfig, n_burn: int | None, n_keep: int | None) -> CalibrationConfig:

@@ -150,6 +150,25 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     return 0 if report.get("complete", True) else 130
 
 
+def _cmd_calibration_report(args: argparse.Namespace) -> int:
+    from .calibration_experiment import merge_reports, report_markdown
+
+    reports = []
+    for d in args.runs:
+        path = Path(d) / "report.json"
+        try:
+            reports.append(json.loads(path.read_text()))
+        except (OSError, json.JSONDecodeError) as err:
+            raise ValueError(f"{path}: not a calibration report: {err}") from err
+    merged = merge_reports(reports)
+    text = report_markdown(merged)
+    if args.out:
+        Path(args.out).write_text(text)
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
 def add_parsers(sub, model_arg) -> None:
     """Register `uq`, `calibrate` (and the `bench uq` flags are added by cli.py)."""
     from .calibration import VARIANCE_MODES
@@ -172,6 +191,11 @@ def add_parsers(sub, model_arg) -> None:
     c.add_argument("--n-burn", type=int, help="override the burn-in length")
     c.add_argument("--n-keep", type=int, help="override the kept chain length")
     c.set_defaults(func=_cmd_calibrate)
+
+    r = sub.add_parser("calibration-report", help="merge `calibrate` output directories into one Markdown report")
+    r.add_argument("runs", nargs="+", help="directories written by `offline-tools calibrate` (each has report.json)")
+    r.add_argument("--out", help="Markdown file to write (default: stdout)")
+    r.set_defaults(func=_cmd_calibration_report)
 
 
 def _uq_args(p) -> None:

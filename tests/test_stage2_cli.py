@@ -74,3 +74,12 @@ def test_dataset_train_uq_calibrate(tmp_path):
     assert result["parameters"] == ["c_left", "c_right"] and len(result["posterior_cov"]) == 2
     assert result["converged"] is False  # 60 draws cannot converge: it must say so
     assert (out / "posterior_noise0.05.png").exists()
+    assert result["sampler"]["start_candidates"] == 1000 and len(result["starts"]) == 4
+    md = (out / "report.md").read_text()
+    assert "noise0.05_bvs" in md and "max R-hat" in md and "**NO**" in md  # not converged, said so
+    merged = tmp_path / "merged.md"
+    subprocess.run(
+        [sys.executable, "-m", "offline_tools.cli", "calibration-report", str(out), str(out), "--out", str(merged)],
+        check=True,
+    )
+    assert merged.read_text() == md
