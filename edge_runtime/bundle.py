@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -20,9 +21,22 @@ import numpy as np
 from .schema_check import SchemaError, validate
 from .variance_scaling import BinwiseVarianceScaler, CalibrationFormatError
 
-__all__ = ["SCHEMA_VERSION", "BundleError", "Bundle", "load_bundle", "load_schema", "sha256_of", "make_session"]
+__all__ = [
+    "SCHEMA_VERSION",
+    "DEFAULT_BUNDLE_NAME",
+    "BundleError",
+    "Bundle",
+    "default_bundle_dir",
+    "load_bundle",
+    "load_schema",
+    "sha256_of",
+    "make_session",
+]
 
 SCHEMA_VERSION = 1
+DEFAULT_BUNDLE_NAME = "six_stage_compressor"
+BUNDLE_ENV = "EDGE_DIAG_BUNDLE"
+"""Environment variable naming the bundle directory to use when none is given."""
 
 
 class BundleError(Exception):
@@ -68,9 +82,21 @@ class Bundle:
         return mean, var, corrected
 
 
-def load_bundle(directory: str | Path, threads: int = 1) -> Bundle:
-    """Load and verify a bundle directory (see module docstring)."""
-    d = Path(directory)
+def default_bundle_dir() -> Path:
+    """The bundle used when none is given: $EDGE_DIAG_BUNDLE, else `exported/six_stage_compressor/`
+    of the checkout this runtime was installed from. BundleError naming both places if absent."""
+    env = os.environ.get(BUNDLE_ENV)
+    if env:
+        return Path(env)
+    d = Path(__file__).resolve().parents[1] / "exported" / DEFAULT_BUNDLE_NAME
+    if not d.is_dir():
+        raise BundleError(f"no bundle given, ${BUNDLE_ENV} is not set and the default bundle {d} does not exist")
+    return d
+
+
+def load_bundle(directory: str | Path | None = None, threads: int = 1) -> Bundle:
+    """Load and verify a bundle directory (default: :func:`default_bundle_dir`; see module docstring)."""
+    d = Path(directory) if directory is not None else default_bundle_dir()
     cal_path, onnx_path = d / "calibration.json", d / "ensemble.onnx"
     for p in (cal_path, onnx_path):
         if not p.is_file():

@@ -4,7 +4,8 @@ The posterior: configuration (c) (sensor noise + BVS-corrected ensemble variance
 noise level, the synthetic run-up of the calibration config. Both samplers get the same
 log-likelihood (the same ensemble weights and BVS factors; pymcmcstat's side evaluates them
 with numpy in its own virtual environment, because pymcmcstat needs numpy<2 and scipy<1.12),
-the same starting points, the same initial proposal covariance and the same chain lengths.
+the same starting points, the same initial proposal covariance and the same chain lengths;
+both evaluate the ensemble on one thread (onnxruntime here, numpy with one BLAS thread there).
 Reported: ESS per second (bulk ESS from arviz, the smallest over parameters, summed over
 chains' pooled draws, over the sampler's wall time), the largest difference of posterior
 means in posterior standard deviations, and our R-hat.
@@ -12,6 +13,7 @@ means in posterior standard deviations, and our R-hat.
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import tempfile
@@ -101,7 +103,9 @@ def run_benchmark(
         cov_u = INITIAL_PROPOSAL_VAR * np.eye(len(PARAMETER_NAMES))
         _problem_npz(prob, model, bvs, like, starts, cov_u, n_burn, n_keep)
         t0 = time.perf_counter()
-        subprocess.run([str(py), str(script), str(prob), str(res)], check=True)
+        # one BLAS thread, as our side: multithreaded OpenBLAS on small matmuls was 10-100x slower here
+        one = {k: "1" for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+        subprocess.run([str(py), str(script), str(prob), str(res)], check=True, env={**os.environ, **one})
         ref_total = time.perf_counter() - t0
         r = np.load(res)
         ref_theta, ref_walls = r["chains"], r["walls"]

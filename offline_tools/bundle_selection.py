@@ -12,6 +12,10 @@ uq`) on the common test set, through the ONNX graph the edge would run:
   relative difference of the mean and of the variance, relative to each element with a floor
   of 1e-6 of the output's largest value (amplitudes near zero imbalance are ~0).
 
+With `int8=True` the same graph is also quantised dynamically to int8 weights
+(`onnxruntime.quantization.quantize_dynamic`, MatMulInteger) and measured the same way (keys
+prefixed `int8_`); the float32 graph is what the bundle ships.
+
 Selection rule (`choose`): among candidates whose graph fits `max_bytes` and whose
 filter-batch latency fits `max_latency_ms`, the one with the lowest mean normalised RMSE.
 """
@@ -23,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["FILTER_BATCH", "evaluate_candidate", "choose", "markdown_table"]
+__all__ = ["FILTER_BATCH", "evaluate_candidate", "choose", "markdown_table", "int8_table"]
 
 FILTER_BATCH = 5
 """Rows the online filter evaluates per frame: the state (magnitude, location) and its +-h
@@ -47,7 +51,32 @@ def _rel_diff(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.max(np.abs(a - b) / np.maximum(np.abs(b), floor)))
 
 
-def evaluate_candidate(de_dir: str | Path, test, repeats: int = 2000, eval_bins: int = 40) -> dict:
+def _int8(blob: bytes) -> bytes:
+    import tempfile
+
+    from onnxruntime.quantization import QuantType, quantize_dynamic
+
+    with tempfile.TemporaryDirectory() as tmp:
+        src, dst = Path(tmp) / "f32.onnx", Path(tmp) / "int8.onnx"
+        src.write_bytes(blob)
+        quantize_dynamic(str(src), str(dst), weight_type=QuantType.QInt8)
+        return dst.read_bytes()
+
+
+def _accuracy(row: dict, prefix: str, test, mean, var, bvs, eval_bins: int) -> None:
+    from .uncertainty_metrics import ence
+
+    for j, cal in enumerate(bvs):
+        y, m, v = test.Y[:, j], mean[:, j], np.maximum(var[:, j], 1e-12)
+        rmse = float(np.sqrt(np.mean((y - m) ** 2)))
+        row[f"{prefix}rmse_{cal.output}_um"] = rmse
+        row[f"{prefix}nrmse_{cal.output}"] = rmse / float(np.std(y))
+        row[f"{prefix}ence_raw_{cal.output}"] = ence(y, m, v, eval_bins)
+        row[f"{prefix}ence_bvs_{cal.output}"] = ence(y, m, cal.transform(v), eval_bins)
+    row[f"{prefix}nrmse_mean"] = float(np.mean([row[f"{prefix}nrmse_{c.output}"] for c in bvs]))
+
+
+def evaluate_candidate(de_dir: str | Path, test, repeats: int = 2000, eval_bins: int = 40, int8: bool = False) -> dict:
     """Measure one candidate on `test` (a Dataset); see the module docstring."""
     from edge_runtime.bundle import make_session
 
@@ -55,7 +84,6 @@ def evaluate_candidate(de_dir: str | Path, test, repeats: int = 2000, eval_bins:
     from .onnx_export import deep_ensemble_to_onnx
     from .rotor_model import INPUT_UNITS
     from .surrogate_eval import single_thread
-    from .uncertainty_metrics import ence
     from .uq_experiment import load_calibrators
 
     de_dir = Path(de_dir)
@@ -67,19 +95,20 @@ def evaluate_candidate(de_dir: str | Path, test, repeats: int = 2000, eval_bins:
     with single_thread():
         t_mean, t_var = model.predict(test.X)
     row: dict = {"candidate": str(de_dir), "architecture": model.architecture(), "onnx_bytes": len(blob)}
-    for j, cal in enumerate(bvs):
-        y, m, v = test.Y[:, j], mean[:, j], np.maximum(var[:, j], 1e-12)
-        rmse = float(np.sqrt(np.mean((y - m) ** 2)))
-        row[f"rmse_{cal.output}_um"] = rmse
-        row[f"nrmse_{cal.output}"] = rmse / float(np.std(y))
-        row[f"ence_raw_{cal.output}"] = ence(y, m, v, eval_bins)
-        row[f"ence_bvs_{cal.output}"] = ence(y, m, cal.transform(v), eval_bins)
-    row["nrmse_mean"] = float(np.mean([row[f"nrmse_{c.output}"] for c in bvs]))
+    _accuracy(row, "", test, mean, var, bvs, eval_bins)
     row["onnx_vs_torch_max_rel_mean"] = _rel_diff(mean, t_mean)
     row["onnx_vs_torch_max_rel_var"] = _rel_diff(var, t_var)
     row["test_rows"] = int(test.X.shape[0])
     row["latency_batch1_ms"] = _latency_ms(sess, test.X[:1], repeats)
     row[f"latency_batch{FILTER_BATCH}_ms"] = _latency_ms(sess, test.X[:FILTER_BATCH], repeats)
+    if int8:
+        q = _int8(blob)
+        qs = make_session(q, threads=1)
+        qm, qv = (a.astype(np.float64) for a in qs.run(["mean", "var"], {"x": test.X.astype(np.float32)}))
+        row["int8_onnx_bytes"] = len(q)
+        _accuracy(row, "int8_", test, qm, qv, bvs, eval_bins)
+        row["int8_latency_batch1_ms"] = _latency_ms(qs, test.X[:1], repeats)
+        row[f"int8_latency_batch{FILTER_BATCH}_ms"] = _latency_ms(qs, test.X[:FILTER_BATCH], repeats)
     return row
 
 
@@ -116,4 +145,23 @@ def markdown_table(rows: list[dict], outputs: list[str], chosen: str | None = No
             f"{max(r['onnx_vs_torch_max_rel_mean'], r['onnx_vs_torch_max_rel_var']):.1e}",
         ]
         lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def int8_table(rows: list[dict], outputs: list[str]) -> str:
+    """float32 vs int8 (dynamic quantisation) for the candidates measured with int8=True."""
+    head = ["candidate", "graph", "ONNX [kB]"]
+    for o in outputs:
+        head += [f"RMSE {o} [um]", f"ENCE {o} after BVS"]
+    head += ["batch 1 [ms]", f"batch {FILTER_BATCH} [ms]"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        if "int8_onnx_bytes" not in r:
+            continue
+        for label, p in (("float32", ""), ("int8", "int8_")):
+            cells = [Path(r["candidate"]).name, label, f"{r[f'{p}onnx_bytes'] / 1e3:.0f}"]
+            for o in outputs:
+                cells += [f"{r[f'{p}rmse_{o}_um']:.4f}", f"{r[f'{p}ence_bvs_{o}']:.3f}"]
+            cells += [f"{r[f'{p}latency_batch1_ms']:.3f}", f"{r[f'{p}latency_batch{FILTER_BATCH}_ms']:.3f}"]
+            lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

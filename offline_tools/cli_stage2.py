@@ -247,7 +247,7 @@ def bench_dram(args: argparse.Namespace) -> int:
 
 def bench_bundle(args: argparse.Namespace) -> int:
     """Entry for `offline-tools bench bundle`: measure candidate ensembles, pick the default."""
-    from .bundle_selection import choose, evaluate_candidate, markdown_table
+    from .bundle_selection import choose, evaluate_candidate, int8_table, markdown_table
     from .dataset import load_dataset
 
     if not args.candidates:
@@ -256,11 +256,14 @@ def bench_bundle(args: argparse.Namespace) -> int:
     rows = []
     for d in args.candidates.split(","):
         print(f"measuring {d}", file=sys.stderr)
-        rows.append(evaluate_candidate(d, test, repeats=args.latency_repeats))
+        rows.append(evaluate_candidate(d, test, repeats=args.latency_repeats, int8=args.int8))
     chosen = choose(rows, max_bytes=int(args.max_onnx_mb * 1e6), max_latency_ms=args.max_latency_ms)
     outputs = [k.removeprefix("rmse_").removesuffix("_um") for k in rows[0] if k.startswith("rmse_")]
     if args.table:
-        Path(args.table).write_text(markdown_table(rows, outputs, chosen["candidate"]))
+        text = markdown_table(rows, outputs, chosen["candidate"])
+        if args.int8:
+            text += "\n" + int8_table(rows, outputs)
+        Path(args.table).write_text(text)
     print(json.dumps({"chosen": chosen["candidate"], "candidates": rows}))
     return 0
 
@@ -283,3 +286,4 @@ def add_bench_args(b) -> None:
     b.add_argument("--max-onnx-mb", type=float, default=5.0, help="bundle: largest ensemble.onnx allowed, MB")
     b.add_argument("--max-latency-ms", type=float, default=5.0, help="bundle: slowest filter-batch call allowed, ms")
     b.add_argument("--table", help="bundle: also write the Markdown selection table here")
+    b.add_argument("--int8", action="store_true", help="bundle: also measure an int8 (dynamic) quantised graph")

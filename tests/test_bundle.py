@@ -183,7 +183,13 @@ def test_edge_validator_agrees_with_jsonschema(bundle_dir):
 
 def test_candidate_measurement_and_choice(bundle_dir):
     """`bench bundle`'s measurement on a tiny ensemble: accuracy, ENCE, latency, ONNX == torch."""
-    from offline_tools.bundle_selection import FILTER_BATCH, choose, evaluate_candidate, markdown_table
+    from offline_tools.bundle_selection import (
+        FILTER_BATCH,
+        choose,
+        evaluate_candidate,
+        int8_table,
+        markdown_table,
+    )
     from offline_tools.dataset import Dataset  # noqa: F401 - only its fields are used below
 
     out, model, X = bundle_dir
@@ -195,7 +201,7 @@ def test_candidate_measurement_and_choice(bundle_dir):
     test = _Test()
     test.X = X
     test.Y = model.predict(X)[0] + 0.01  # a known constant error of 0.01 um
-    row = evaluate_candidate(de, test, repeats=20)
+    row = evaluate_candidate(de, test, repeats=20, int8=True)
     assert row["rmse_q1_um"] == pytest.approx(0.01, rel=1e-3) and row["rmse_q2_um"] == pytest.approx(0.01, rel=1e-3)
     assert row["onnx_vs_torch_max_rel_mean"] <= 1e-5
     assert row["latency_batch1_ms"] > 0 and row[f"latency_batch{FILTER_BATCH}_ms"] > 0
@@ -205,3 +211,5 @@ def test_candidate_measurement_and_choice(bundle_dir):
     with pytest.raises(ValueError, match="no candidate"):
         choose([slow])
     assert "(chosen)" in markdown_table([row], ["q1", "q2"], chosen=str(de))
+    assert row["int8_onnx_bytes"] > 0 and row["int8_rmse_q1_um"] > 0  # measured, not copied
+    assert "int8" in int8_table([row], ["q1", "q2"])
