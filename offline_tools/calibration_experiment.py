@@ -262,6 +262,7 @@ def run_experiment(
                 "iterations_per_s": res.iterations_per_s,
                 "complete": res.complete,
                 "acceptance_kept": res.accept_keep.tolist(),
+                "convergence": conv.to_dict(),
             }
             if not res.complete:
                 interrupted = True
@@ -331,6 +332,22 @@ def report_markdown(report: dict) -> str:
             f"| {name} | {'yes' if r['converged'] else '**NO**'} | {r['rhat_max']:.4f} | {r['ess_bulk_min']:.0f} | "
             f"{acc} | {r['iterations_per_s']:.0f} | {r['wall_s']:.0f} | {ins} / {len(PARAMETER_NAMES)} | {zmax:.1f} |"
         )
+    per_chain = [(n, r["convergence"]) for n, r in report["runs"].items() if "convergence" in r]
+    if per_chain:
+        lines += [
+            "",
+            "| run | parameter | R-hat | ESS bulk / tail | ESS bulk per chain | split R-hat per chain |",
+            "|---|---|---:|---:|---|---|",
+        ]
+        for name, c in per_chain:
+            for p, v in c["parameters"].items():
+                lines.append(
+                    f"| {name} | {p} | {v['rhat']:.4f} | {v['ess_bulk']:.0f} / {v['ess_tail']:.0f} | "
+                    + " ".join(f"{e:.0f}" for e in v["chain_ess_bulk"])
+                    + " | "
+                    + " ".join(f"{e:.3f}" for e in v["chain_split_rhat"])
+                    + " |"
+                )
     return "\n".join(lines) + "\n"
 
 

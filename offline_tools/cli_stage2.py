@@ -157,9 +157,14 @@ def _cmd_calibration_report(args: argparse.Namespace) -> int:
     for d in args.runs:
         path = Path(d) / "report.json"
         try:
-            reports.append(json.loads(path.read_text()))
+            rep = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError) as err:
             raise ValueError(f"{path}: not a calibration report: {err}") from err
+        for name, run in rep.get("runs", {}).items():  # per-chain figures from the run's own result JSON
+            result = Path(d) / f"{name}.json"
+            if "convergence" not in run and result.is_file():
+                run["convergence"] = json.loads(result.read_text()).get("convergence")
+        reports.append(rep)
     merged = merge_reports(reports)
     text = report_markdown(merged)
     if args.out:
