@@ -128,6 +128,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 
     meta = {
         "surrogate": str(args.de),
+        "surrogate_weights_sha256": getattr(model, "metadata", {}).get("weights_sha256"),
         "bvs_file": str(args.bvs or Path(args.de) / "bvs.json"),
         "model": {"name": spec.name, "sha256": spec.source_sha256},
         "config": str(args.config),

@@ -114,6 +114,28 @@ def build_calibration_json(
     }
 
 
+def _check_same_surrogate(calib: dict, calib_path, de_dir: Path, meta: dict, allow: bool) -> None:
+    """The clearance posterior was computed through one surrogate; shipping it with another one
+    mixes two machines' worth of evidence. Refuse unless told otherwise."""
+    if allow:
+        return
+    want = meta.get("weights_sha256")
+    got = calib.get("surrogate_weights_sha256")
+    if got is not None:
+        if got != want:
+            raise ValueError(
+                f"{calib_path} was calibrated through an ensemble with weights sha256 {got[:16]}..., "
+                f"not {de_dir} ({str(want)[:16]}...); rerun calibrate with it or pass --allow-other-surrogate"
+            )
+        return
+    recorded = calib.get("surrogate")
+    if recorded is None or Path(recorded).resolve() != Path(de_dir).resolve():
+        raise ValueError(
+            f"{calib_path} records surrogate {recorded!r}, not {de_dir}; rerun calibrate with it "
+            "or pass --allow-other-surrogate"
+        )
+
+
 def export_bundle(
     de_dir: Path,
     bvs_path: Path,
@@ -125,6 +147,7 @@ def export_bundle(
     alarm_override=None,
     time_budget_s=0.5,
     command="export-bundle",
+    allow_other_surrogate=False,
 ) -> dict:
     """Write the bundle into `out`; returns calibration.json as written."""
     import jsonschema
@@ -149,6 +172,7 @@ def export_bundle(
         raise ValueError(f"{calib_path}: not a readable calibration result: {err}") from err
     if calib.get("kind") != "clearance_calibration":
         raise ValueError(f"{calib_path}: not a clearance calibration result (kind = {calib.get('kind')!r})")
+    _check_same_surrogate(calib, calib_path, de_dir, meta, allow_other_surrogate)
     calib["_source"] = str(calib_path)
     noise = float(noise_um if noise_um is not None else calib["sensor_noise_um"])
     out.mkdir(parents=True, exist_ok=True)
@@ -190,6 +214,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--grade", type=float, default=GRADE_TURBO_COMPRESSOR_MM_S, help="ISO 21940-11 grade, mm/s (2.5)")
     p.add_argument("--alarm-kg-m", type=float, help="override the alarm threshold, kg m")
     p.add_argument("--time-budget-s", type=float, default=0.5, help="per-frame time budget on the device, s")
+    p.add_argument(
+        "--allow-other-surrogate",
+        action="store_true",
+        help="accept a calibration computed through a different ensemble than --de",
+    )
     args = p.parse_args(argv)
     try:
         spec = load_model(args.model)
@@ -205,6 +234,7 @@ def main(argv: list[str] | None = None) -> int:
             args.alarm_kg_m,
             args.time_budget_s,
             " ".join(["export-bundle", *(argv if argv is not None else sys.argv[1:])]),
+            args.allow_other_surrogate,
         )
     except (ValueError, OSError, KeyError, BundleError) as err:
         print(f"export-bundle: error: {err}", file=sys.stderr)

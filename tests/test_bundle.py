@@ -61,6 +61,7 @@ def bundle_dir(tmp_path_factory):
         "convergence": {"parameters": {"c_left": {"rhat": 1.001, "ess_bulk": 900.0}}},
         "sensor_noise_um": 0.01,
         "variance_mode": "bvs",
+        "surrogate_weights_sha256": json.loads((de / "model.json").read_text())["weights_sha256"],
     }
     (tmp / "calib.json").write_text(json.dumps(calib))
     out = tmp / "exported"
@@ -213,3 +214,44 @@ def test_candidate_measurement_and_choice(bundle_dir):
     assert "(chosen)" in markdown_table([row], ["q1", "q2"], chosen=str(de))
     assert row["int8_onnx_bytes"] > 0 and row["int8_rmse_q1_um"] > 0  # measured, not copied
     assert "int8" in int8_table([row], ["q1", "q2"])
+
+
+def test_bundle_from_the_environment(bundle_dir, monkeypatch, tmp_path):
+    out, _, _ = bundle_dir
+    monkeypatch.setenv("EDGE_DIAG_BUNDLE", str(out))
+    assert load_bundle().path == out
+    monkeypatch.setenv("EDGE_DIAG_BUNDLE", str(tmp_path / "nowhere"))
+    with pytest.raises(BundleError, match="missing file"):
+        load_bundle()
+
+
+def test_committed_default_bundle(monkeypatch, solver):
+    """exported/six_stage_compressor/ loads with no bundle named, carries a converged BVS
+    calibration, and its ensemble reproduces the exact simulator's run-up at the calibration's
+    ground truth to within a few test RMSEs."""
+    monkeypatch.delenv("EDGE_DIAG_BUNDLE", raising=False)
+    b = load_bundle()
+    assert b.path.name == "six_stage_compressor"
+    ip = b.config["influential_parameters"]
+    assert ip["converged"] and ip["variance_mode"] == "bvs" and ip["rhat_max"] <= 1.01
+    truth = np.array([3e-4, 0.636, 9e-5, 1.3e-4])
+    speeds = np.linspace(80.0, 4000.0, 50)
+    exact = solver.response(truth[None], speeds).amplitude_um[0]
+    X = np.column_stack([np.tile(truth, (50, 1)), speeds])
+    mean, var, corrected = b.predict(X)
+    rmse = np.sqrt(np.mean((mean - exact) ** 2, axis=0))
+    assert np.all(rmse < 0.2), rmse
+    assert np.all(corrected > 0) and np.all(var >= 0)
+
+
+def test_export_refuses_a_calibration_from_another_surrogate(bundle_dir, tmp_path):
+    out, _, _ = bundle_dir
+    de = out.parent / "de"
+    calib = json.loads((out.parent / "calib.json").read_text())
+    for change in ({"surrogate_weights_sha256": "0" * 64}, {"surrogate_weights_sha256": None, "surrogate": "x"}):
+        bad = tmp_path / "other.json"
+        bad.write_text(json.dumps({**calib, **change}))
+        with pytest.raises(ValueError, match="allow-other-surrogate"):
+            export_bundle(de, de / "bvs.json", bad, tmp_path / "b")
+    export_bundle(de, de / "bvs.json", bad, tmp_path / "b", allow_other_surrogate=True)
+    assert load_bundle(tmp_path / "b").config["influential_parameters"]["converged"]
