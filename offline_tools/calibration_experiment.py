@@ -143,7 +143,22 @@ def calibration_result(theta: np.ndarray, res: DramResult, conv, noise_um: float
     }
 
 
-def _kde_figure(path: Path, runs: dict[str, np.ndarray], truth: np.ndarray, cfg: CalibrationConfig, title: str):
+DRAWS_PER_CHAIN_SAVED = 2500
+"""Kept draws per chain written to `<run>_draws.npz` (evenly thinned), enough for the KDE figures."""
+
+
+def save_draws(path: Path, samples_si: np.ndarray) -> Path:
+    """Thinned draws (chains, <= DRAWS_PER_CHAIN_SAVED, 4) in SI units, float32, for figures."""
+    step = max(1, samples_si.shape[1] // DRAWS_PER_CHAIN_SAVED)
+    np.savez_compressed(path, draws=samples_si[:, ::step].astype(np.float32), names=np.array(PARAMETER_NAMES))
+    return path
+
+
+def kde_figure(path: Path, runs: dict[str, np.ndarray], truth: np.ndarray, title: str) -> Path:
+    """Marginal KDEs of several runs' draws (n, 4) overlaid per parameter, truth dashed.
+
+    Each panel spans the union of the runs' 0.1-99.9 % quantiles and the truth, padded by 15 %:
+    the posteriors are orders of magnitude narrower than the prior box."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -152,19 +167,24 @@ def _kde_figure(path: Path, runs: dict[str, np.ndarray], truth: np.ndarray, cfg:
 
     fig, axes = plt.subplots(1, 4, figsize=(16, 3.6))
     for i, (ax, n) in enumerate(zip(axes, PARAMETER_NAMES, strict=True)):
+        lo = min([truth[i]] + [np.quantile(t[:, i], 0.001) for t in runs.values()])
+        hi = max([truth[i]] + [np.quantile(t[:, i], 0.999) for t in runs.values()])
+        pad = 0.15 * (hi - lo) if hi > lo else abs(truth[i]) * 1e-3
+        grid = np.linspace(lo - pad, hi + pad, 600)
         for mode, theta in runs.items():
             x = theta[:, i]
-            grid = np.linspace(cfg.priors.low[i], cfg.priors.high[i], 600)
             if x.std() > 0:
                 ax.plot(grid, gaussian_kde(x[:: max(1, x.size // 20000)])(grid), label=mode)
         ax.axvline(truth[i], color="k", ls="--", lw=1, label="truth")
         ax.set_xlabel(f"{n} [{UNITS[n]}]")
         ax.set_yticks([])
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 3))
     axes[0].legend(fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+    return path
 
 
 def run_experiment(
@@ -248,6 +268,7 @@ def run_experiment(
             name = f"noise{noise:g}_{mode}"
             (out / f"{name}.json").write_text(json.dumps(result, indent=2))
             runs[mode] = theta
+            save_draws(out / f"{name}_draws.npz", cfg.priors.from_unit(res.samples))
             inside = {
                 n: bool(result["summary"][n]["q2.5"] <= t <= result["summary"][n]["q97.5"])
                 for n, t in zip(PARAMETER_NAMES, cfg.truth, strict=True)
@@ -267,11 +288,10 @@ def run_experiment(
             if not res.complete:
                 interrupted = True
                 break
-        _kde_figure(
+        kde_figure(
             out / f"posterior_noise{noise:g}.png",
             runs,
             cfg.truth,
-            cfg,
             f"{spec.name}: marginal posteriors, sensor noise {noise} um",
         )
     report["complete"] = not interrupted

@@ -151,6 +151,31 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     return 0 if report.get("complete", True) else 130
 
 
+def _report_figures(dirs: list[str], merged: dict, out: Path) -> list[Path]:
+    """One marginal-KDE figure per noise level from the runs' saved draws (`<run>_draws.npz`)."""
+    from .calibration_experiment import kde_figure
+
+    groups: dict[str, dict[str, np.ndarray]] = {}
+    for d in dirs:
+        for path in sorted(Path(d).glob("*_draws.npz")):
+            noise, mode = path.name.removesuffix("_draws.npz").rsplit("_", 1)
+            draws = np.load(path)["draws"]
+            groups.setdefault(noise, {})[mode] = draws.reshape(-1, draws.shape[-1]).astype(float)
+    if not groups:
+        raise ValueError(f"no saved draws (*_draws.npz) in {', '.join(dirs)}")
+    out.mkdir(parents=True, exist_ok=True)
+    truth = np.asarray(merged["config"]["truth"])
+    return [
+        kde_figure(
+            out / f"posterior_{noise}.png",
+            runs,
+            truth,
+            f"marginal posteriors, {noise.replace('noise', 'sensor noise ')} um",
+        )
+        for noise, runs in groups.items()
+    ]
+
+
 def _cmd_calibration_report(args: argparse.Namespace) -> int:
     from .calibration_experiment import merge_reports, report_markdown
 
@@ -168,6 +193,9 @@ def _cmd_calibration_report(args: argparse.Namespace) -> int:
         reports.append(rep)
     merged = merge_reports(reports)
     text = report_markdown(merged)
+    if args.figures:
+        figs = _report_figures(args.runs, merged, Path(args.figures))
+        print("\n".join(f"wrote {f}" for f in figs), file=sys.stderr)
     if args.out:
         Path(args.out).write_text(text)
     else:
@@ -201,6 +229,7 @@ def add_parsers(sub, model_arg) -> None:
     r = sub.add_parser("calibration-report", help="merge `calibrate` output directories into one Markdown report")
     r.add_argument("runs", nargs="+", help="directories written by `offline-tools calibrate` (each has report.json)")
     r.add_argument("--out", help="Markdown file to write (default: stdout)")
+    r.add_argument("--figures", help="also draw one marginal-KDE figure per noise level into this directory")
     r.set_defaults(func=_cmd_calibration_report)
 
 

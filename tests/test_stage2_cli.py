@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 pytest.importorskip("torch")
@@ -79,7 +80,20 @@ def test_dataset_train_uq_calibrate(tmp_path):
     assert "noise0.05_bvs" in md and "max R-hat" in md and "**NO**" in md  # not converged, said so
     merged = tmp_path / "merged.md"
     subprocess.run(
-        [sys.executable, "-m", "offline_tools.cli", "calibration-report", str(out), str(out), "--out", str(merged)],
+        [
+            sys.executable,
+            "-m",
+            "offline_tools.cli",
+            "calibration-report",
+            str(out),
+            str(out),
+            "--out",
+            str(merged),
+            "--figures",
+            str(tmp_path / "figs"),
+        ],
         check=True,
     )
     assert merged.read_text() == md
+    assert (tmp_path / "figs" / "posterior_noise0.05.png").exists()
+    assert np.load(out / "noise0.05_bvs_draws.npz")["draws"].shape == (4, 60, 4)
