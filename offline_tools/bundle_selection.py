@@ -8,9 +8,12 @@ uq`) on the common test set, through the ONNX graph the edge would run:
 - onnxruntime latency, one thread, at batch 1 and at the batch the online filter evaluates
   per frame (`FILTER_BATCH`), median of many calls after warm-up (milliseconds);
 - the size of `ensemble.onnx` (bytes);
-- equivalence of the ONNX graph with the torch ensemble on every test row: the largest
-  relative difference of the mean and of the variance, relative to each element with a floor
-  of 1e-6 of the output's largest value (amplitudes near zero imbalance are ~0).
+- equivalence of the ONNX graph with the torch ensemble (both float32) on every test row,
+  for the mean and the variance: the norm-wise relative difference max|onnx - torch| /
+  max|torch| per output (the largest over outputs), and, stricter, the element-wise relative
+  difference |onnx - torch| / |torch| (its 99.9 % quantile and maximum). Element-wise is
+  dominated by amplitudes near zero (imbalance magnitude ~0), where float32 rounding in two
+  different summation orders is all that differs.
 
 With `int8=True` the same graph is also quantised dynamically to int8 weights
 (`onnxruntime.quantization.quantize_dynamic`, MatMulInteger) and measured the same way (keys
@@ -46,9 +49,17 @@ def _latency_ms(sess, x: np.ndarray, repeats: int) -> float:
     return float(np.median(t) * 1e3)
 
 
-def _rel_diff(a: np.ndarray, b: np.ndarray) -> float:
-    floor = 1e-6 * np.abs(b).max(axis=0, keepdims=True)
-    return float(np.max(np.abs(a - b) / np.maximum(np.abs(b), floor)))
+def _rel_diff(a: np.ndarray, b: np.ndarray) -> dict:
+    """Norm-wise (per output, largest) and element-wise relative differences of a from b."""
+    normwise = np.max(np.abs(a - b).max(axis=0) / np.abs(b).max(axis=0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        elem = np.abs(a - b) / np.abs(b)
+    elem = elem[np.isfinite(elem)]
+    return {
+        "normwise": float(normwise),
+        "elementwise_q999": float(np.quantile(elem, 0.999)),
+        "elementwise_max": float(elem.max()),
+    }
 
 
 def _int8(blob: bytes) -> bytes:
@@ -96,8 +107,9 @@ def evaluate_candidate(de_dir: str | Path, test, repeats: int = 2000, eval_bins:
         t_mean, t_var = model.predict(test.X)
     row: dict = {"candidate": str(de_dir), "architecture": model.architecture(), "onnx_bytes": len(blob)}
     _accuracy(row, "", test, mean, var, bvs, eval_bins)
-    row["onnx_vs_torch_max_rel_mean"] = _rel_diff(mean, t_mean)
-    row["onnx_vs_torch_max_rel_var"] = _rel_diff(var, t_var)
+    for name, a, b in (("mean", mean, t_mean), ("var", var, t_var)):
+        for k, v in _rel_diff(a, np.asarray(b, dtype=np.float64)).items():
+            row[f"onnx_vs_torch_{name}_{k}"] = v
     row["test_rows"] = int(test.X.shape[0])
     row["latency_batch1_ms"] = _latency_ms(sess, test.X[:1], repeats)
     row[f"latency_batch{FILTER_BATCH}_ms"] = _latency_ms(sess, test.X[:FILTER_BATCH], repeats)
@@ -126,7 +138,7 @@ def markdown_table(rows: list[dict], outputs: list[str], chosen: str | None = No
     head = ["candidate", "members x layers x width", "linear in m", "ONNX [kB]"]
     for o in outputs:
         head += [f"RMSE {o} [um]", f"ENCE {o} raw -> BVS"]
-    head += ["batch 1 [ms]", f"batch {FILTER_BATCH} [ms]", "ONNX vs torch (max rel.)"]
+    head += ["batch 1 [ms]", f"batch {FILTER_BATCH} [ms]", "ONNX vs torch: mean, var (norm-wise rel.)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         a = r["architecture"]
@@ -142,7 +154,7 @@ def markdown_table(rows: list[dict], outputs: list[str], chosen: str | None = No
         cells += [
             f"{r['latency_batch1_ms']:.3f}",
             f"{r[f'latency_batch{FILTER_BATCH}_ms']:.3f}",
-            f"{max(r['onnx_vs_torch_max_rel_mean'], r['onnx_vs_torch_max_rel_var']):.1e}",
+            f"{r['onnx_vs_torch_mean_normwise']:.1e}, {r['onnx_vs_torch_var_normwise']:.1e}",
         ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

@@ -204,7 +204,7 @@ def test_candidate_measurement_and_choice(bundle_dir):
     test.Y = model.predict(X)[0] + 0.01  # a known constant error of 0.01 um
     row = evaluate_candidate(de, test, repeats=20, int8=True)
     assert row["rmse_q1_um"] == pytest.approx(0.01, rel=1e-3) and row["rmse_q2_um"] == pytest.approx(0.01, rel=1e-3)
-    assert row["onnx_vs_torch_max_rel_mean"] <= 1e-5
+    assert row["onnx_vs_torch_mean_normwise"] <= 1e-5 and row["onnx_vs_torch_var_normwise"] <= 1e-5
     assert row["latency_batch1_ms"] > 0 and row[f"latency_batch{FILTER_BATCH}_ms"] > 0
     assert row["ence_bvs_q1"] >= 0 and row["test_rows"] == X.shape[0]
     slow = {**row, "candidate": "slow", "nrmse_mean": 0.0, f"latency_batch{FILTER_BATCH}_ms": 1e3}
