@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import json
+import os
 import subprocess
 import sys
 
@@ -225,23 +226,39 @@ def test_bundle_from_the_environment(bundle_dir, monkeypatch, tmp_path):
         load_bundle()
 
 
-def test_committed_default_bundle(monkeypatch, solver):
-    """exported/six_stage_compressor/ loads with no bundle named, carries a converged BVS
-    calibration, and its ensemble reproduces the exact simulator's run-up at the calibration's
-    ground truth to within a few test RMSEs."""
-    monkeypatch.delenv("EDGE_DIAG_BUNDLE", raising=False)
-    b = load_bundle()
-    assert b.path.name == "six_stage_compressor"
-    ip = b.config["influential_parameters"]
-    assert ip["converged"] and ip["variance_mode"] == "bvs" and ip["rhat_max"] <= 1.01
+def test_committed_default_bundle(solver):
+    """exported/six_stage_compressor/ loads with no bundle named, in a fresh process where torch,
+    scipy, ROSS and offline_tools cannot be imported; it carries a converged BVS calibration, and
+    its ensemble reproduces the exact simulator's run-up at the calibration's ground truth to
+    within a few test RMSEs."""
     truth = np.array([3e-4, 0.636, 9e-5, 1.3e-4])
     speeds = np.linspace(80.0, 4000.0, 50)
-    exact = solver.response(truth[None], speeds).amplitude_um[0]
     X = np.column_stack([np.tile(truth, (50, 1)), speeds])
-    mean, var, corrected = b.predict(X)
-    rmse = np.sqrt(np.mean((mean - exact) ** 2, axis=0))
+    code = f"""
+import sys, json, importlib.abc
+class Block(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path, target=None):
+        if name.split('.')[0] in ('torch', 'scipy', 'ross', 'offline_tools'):
+            raise ImportError('blocked: ' + name)
+sys.meta_path.insert(0, Block())
+import numpy as np
+from edge_runtime.bundle import load_bundle
+b = load_bundle()
+mean, var, cvar = b.predict(np.array({X.tolist()!r}))
+print(json.dumps({{"path": str(b.path), "ip": b.config["influential_parameters"],
+                  "mean": mean.tolist(), "var": var.tolist(), "cvar": cvar.tolist()}}))
+"""
+    env = {k: v for k, v in os.environ.items() if k != "EDGE_DIAG_BUNDLE"}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
+    assert r.returncode == 0, r.stderr
+    got = json.loads(r.stdout.strip().splitlines()[-1])
+    assert got["path"].endswith("exported/six_stage_compressor")
+    ip = got["ip"]
+    assert ip["converged"] and ip["variance_mode"] == "bvs" and ip["rhat_max"] <= 1.01
+    exact = solver.response(truth[None], speeds).amplitude_um[0]
+    rmse = np.sqrt(np.mean((np.array(got["mean"]) - exact) ** 2, axis=0))
     assert np.all(rmse < 0.2), rmse
-    assert np.all(corrected > 0) and np.all(var >= 0)
+    assert np.all(np.array(got["cvar"]) > 0) and np.all(np.array(got["var"]) >= 0)
 
 
 def test_export_refuses_a_calibration_from_another_surrogate(bundle_dir, tmp_path):
