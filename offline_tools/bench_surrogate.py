@@ -82,20 +82,11 @@ def measure_gp(
 
 def onnx_query_s(model: DeepEnsemble, X_query: np.ndarray, repeats: int = 200) -> float:
     """Mean wall time (s) of one query through the ensemble's ONNX graph, onnxruntime on one thread."""
-    from edge_runtime.bundle import make_session
+    from .onnx_export import ensemble_session
 
-    from .onnx_export import deep_ensemble_to_onnx
-    from .rotor_model import INPUT_UNITS
-
-    outputs = list(getattr(model, "metadata", {}).get("outputs") or [f"q{j + 1}" for j in range(model.n_outputs)])
-    sess = make_session(deep_ensemble_to_onnx(model, list(INPUT_UNITS), outputs).SerializeToString(), 1)
-    feed = {"x": X_query.astype(np.float32)}
-    for _ in range(3):
-        sess.run(None, feed)
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        sess.run(None, feed)
-    return (time.perf_counter() - t0) / repeats
+    sess, _ = ensemble_session(model, threads=1)
+    x32 = X_query.astype(np.float32)
+    return query_time(lambda X: sess.run(None, {"x": X}), x32, repeats=repeats)["mean_s"]
 
 
 def _max_weight_diff(a: DeepEnsemble, b: DeepEnsemble) -> float:

@@ -92,16 +92,14 @@ def evaluate_candidate(de_dir: str | Path, test, repeats: int = 2000, eval_bins:
     from edge_runtime.bundle import make_session
 
     from .deep_ensemble import load_ensemble
-    from .onnx_export import deep_ensemble_to_onnx
-    from .rotor_model import INPUT_UNITS
+    from .onnx_export import ensemble_session
     from .surrogate_eval import single_thread
     from .uq_experiment import load_calibrators
 
     de_dir = Path(de_dir)
     model = load_ensemble(de_dir)
     bvs = load_calibrators(de_dir / "bvs.json")
-    blob = deep_ensemble_to_onnx(model, list(INPUT_UNITS), [c.output for c in bvs]).SerializeToString()
-    sess = make_session(blob, threads=1)
+    sess, blob = ensemble_session(model, [c.output for c in bvs], threads=1)
     mean, var = (a.astype(np.float64) for a in sess.run(["mean", "var"], {"x": test.X.astype(np.float32)}))
     with single_thread():
         t_mean, t_var = model.predict(test.X)

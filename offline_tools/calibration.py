@@ -68,6 +68,16 @@ class CalibrationConfig:
     start_candidates: int = 1000
     extra: dict = field(default_factory=dict)
 
+    def dram_settings(self) -> DramSettings:
+        """The sampler settings of this config (ValueError when they are out of range)."""
+        return DramSettings(
+            n_burn=self.n_burn,
+            n_keep=self.n_keep,
+            adapt_interval=self.adapt_interval,
+            dr_scale=self.dr_scale,
+            adapt_window=self.adapt_window,
+        )
+
 
 def load_calibration_config(path: str | Path) -> CalibrationConfig:
     """Read a calibration TOML; ValueError naming the file and key when something is wrong."""
@@ -110,7 +120,7 @@ def load_calibration_config(path: str | Path) -> CalibrationConfig:
         extra={k: v for k, v in doc.items() if k not in {"priors", "truth", "runup", "noise", "sampler"}},
     )
     try:
-        DramSettings(cfg.n_burn, cfg.n_keep, cfg.adapt_interval, cfg.dr_scale, adapt_window=cfg.adapt_window)
+        cfg.dram_settings()
     except ValueError as err:
         raise ValueError(f"{path}: [sampler] {err}") from err
     if cfg.chains < 1 or cfg.start_candidates < 1:

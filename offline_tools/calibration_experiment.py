@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +20,7 @@ import numpy as np
 from edge_runtime.variance_scaling import BinwiseVarianceScaler
 
 from .calibration import VARIANCE_MODES, CalibrationConfig, Predict, RunupLikelihood
-from .dram import DramResult, DramSettings, sample
+from .dram import DramResult, sample
 from .mcmc_diagnostics import diagnose
 from .rotor_model import INPUT_UNITS as UNITS
 from .rotor_model import PARAMETER_NAMES, RotorSpec
@@ -88,14 +88,7 @@ def calibrate_once(
     """DRAM from `x0` (unit cube), by default dispersed starts drawn from `rng`."""
     if x0 is None:
         x0 = dispersed_starts(like, cfg.chains, rng, cfg.start_candidates)
-    settings = DramSettings(
-        n_burn=cfg.n_burn,
-        n_keep=cfg.n_keep,
-        adapt_interval=cfg.adapt_interval,
-        dr_scale=cfg.dr_scale,
-        adapt_window=cfg.adapt_window,
-    )
-    return sample(like, x0, INITIAL_PROPOSAL_VAR * np.eye(x0.shape[1]), rng, settings, progress=progress)
+    return sample(like, x0, INITIAL_PROPOSAL_VAR * np.eye(x0.shape[1]), rng, cfg.dram_settings(), progress=progress)
 
 
 def posterior_summary(theta: np.ndarray) -> dict:
@@ -234,8 +227,9 @@ def run_experiment(
             res = calibrate_once(like, cfg, rng, progress=update, x0=x0)
             if bar is not None:
                 bar.close()
-            theta = cfg.priors.from_unit(res.samples).reshape(-1, len(PARAMETER_NAMES))
-            conv = diagnose(cfg.priors.from_unit(res.samples), PARAMETER_NAMES, ess_min=cfg.ess_min)
+            samples_si = cfg.priors.from_unit(res.samples)  # (chains, draws, 4)
+            theta = samples_si.reshape(-1, len(PARAMETER_NAMES))
+            conv = diagnose(samples_si, PARAMETER_NAMES, ess_min=cfg.ess_min)
             if not res.complete:
                 log(
                     f"WARNING: run noise={noise} um mode={mode} was interrupted after {res.iterations} iterations; "
@@ -255,11 +249,7 @@ def run_experiment(
                     "starts": cfg.priors.from_unit(x0).tolist(),
                     "sampler": {
                         "chains": cfg.chains,
-                        "n_burn": cfg.n_burn,
-                        "n_keep": cfg.n_keep,
-                        "adapt_interval": cfg.adapt_interval,
-                        "adapt_window": cfg.adapt_window,
-                        "dr_scale": cfg.dr_scale,
+                        **asdict(cfg.dram_settings()),
                         "start_candidates": cfg.start_candidates,
                         "seed": cfg.seed,
                     },
@@ -268,7 +258,7 @@ def run_experiment(
             name = f"noise{noise:g}_{mode}"
             (out / f"{name}.json").write_text(json.dumps(result, indent=2))
             runs[mode] = theta
-            save_draws(out / f"{name}_draws.npz", cfg.priors.from_unit(res.samples))
+            save_draws(out / f"{name}_draws.npz", samples_si)
             inside = {
                 n: bool(result["summary"][n]["q2.5"] <= t <= result["summary"][n]["q97.5"])
                 for n, t in zip(PARAMETER_NAMES, cfg.truth, strict=True)

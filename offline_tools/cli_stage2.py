@@ -19,17 +19,12 @@ DEFAULT_DATA = Path("data/six_stage_compressor")
 
 def onnx_predictor(de_dir: str | Path, threads: int = 1):
     """predict(X) -> (mean um, var um^2) through the ensemble's ONNX graph (what the edge runs)."""
-    from edge_runtime.bundle import make_session
-
     from .deep_ensemble import load_ensemble
-    from .onnx_export import deep_ensemble_to_onnx
+    from .onnx_export import ensemble_session
 
     model = load_ensemble(de_dir)
-    meta = getattr(model, "metadata", {})
-    inputs = meta.get("inputs", ["magnitude", "location", "c_left", "c_right", "speed"])
-    outputs = meta.get("outputs", ["q1", "q2"])
-    proto = deep_ensemble_to_onnx(model, list(inputs), list(outputs))
-    sess = make_session(proto.SerializeToString(), threads)
+    outputs = list(getattr(model, "metadata", {}).get("outputs", ["q1", "q2"]))
+    sess, _ = ensemble_session(model, outputs, threads)
 
     def predict(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         mean, var = sess.run(["mean", "var"], {"x": np.asarray(X, dtype=np.float32)})

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["OPSET", "IR_VERSION", "ensemble_to_onnx", "deep_ensemble_to_onnx", "write_onnx"]
+__all__ = ["OPSET", "IR_VERSION", "ensemble_to_onnx", "deep_ensemble_to_onnx", "ensemble_session", "write_onnx"]
 
 OPSET = 17
 IR_VERSION = 8
@@ -112,6 +112,23 @@ def deep_ensemble_to_onnx(model, input_names: list[str], output_names: list[str]
         input_names,
         output_names,
     )
+
+
+def ensemble_session(model, output_names: list[str] | None = None, threads: int = 1):
+    """(onnxruntime session, serialised graph) of a trained ensemble, the way the edge runs it.
+
+    Input and output names come from the model's metadata (outputs overridable), else the
+    model's input table and q1, q2, ...
+    """
+    from edge_runtime.bundle import make_session
+
+    from .rotor_model import INPUT_UNITS
+
+    meta = getattr(model, "metadata", {})
+    inputs = list(meta.get("inputs") or INPUT_UNITS)
+    outputs = list(output_names or meta.get("outputs") or [f"q{j + 1}" for j in range(model.n_outputs)])
+    blob = deep_ensemble_to_onnx(model, inputs, outputs).SerializeToString()
+    return make_session(blob, threads), blob
 
 
 def write_onnx(model, path: str | Path) -> Path:

@@ -154,22 +154,9 @@ def write_figures(out: Path, corr, test, report, cals, sweeps, outputs, runup=No
             v_bvs = cals[j].transform(v_raw)
             ax.plot(speeds, y[:, j], "k.", ms=4, label="simulation")
             ax.plot(speeds, mu[:, j], "C0-", label="DE mean")
-            ax.fill_between(
-                speeds,
-                mu[:, j] - 1.96 * np.sqrt(v_raw),
-                mu[:, j] + 1.96 * np.sqrt(v_raw),
-                color="C0",
-                alpha=0.2,
-                label="95 % raw",
-            )
-            ax.fill_between(
-                speeds,
-                mu[:, j] - 1.96 * np.sqrt(v_bvs),
-                mu[:, j] + 1.96 * np.sqrt(v_bvs),
-                color="C3",
-                alpha=0.3,
-                label="95 % BVS",
-            )
+            for v, color, alpha, label in ((v_raw, "C0", 0.2, "95 % raw"), (v_bvs, "C3", 0.3, "95 % BVS")):
+                half = 1.96 * np.sqrt(v)
+                ax.fill_between(speeds, mu[:, j] - half, mu[:, j] + half, color=color, alpha=alpha, label=label)
             ax.set_xlabel("speed [rad/s]")
             ax.set_ylabel(f"{name} [um]")
             ax.legend(fontsize=8)
