@@ -70,9 +70,7 @@ def bundle_dir(tmp_path_factory):
     return out, m, X
 
 
-def test_bundle_evaluates_in_a_process_without_torch_or_scipy(bundle_dir):
-    out, model, X = bundle_dir
-    code = f"""
+_ISOLATED = """
 import sys, json, importlib.abc
 class Block(importlib.abc.MetaPathFinder):
     def find_spec(self, name, path, target=None):
@@ -81,14 +79,26 @@ class Block(importlib.abc.MetaPathFinder):
 sys.meta_path.insert(0, Block())
 import numpy as np
 from edge_runtime.bundle import load_bundle
+"""
+
+
+def _run_isolated(body: str, env: dict | None = None) -> dict:
+    """Run `body` in a fresh Python where torch, scipy, ROSS and offline_tools cannot be imported
+    (numpy and load_bundle are there); returns the JSON of its last stdout line."""
+    r = subprocess.run([sys.executable, "-c", _ISOLATED + body], capture_output=True, text=True, timeout=120, env=env)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_bundle_evaluates_in_a_process_without_torch_or_scipy(bundle_dir):
+    out, model, X = bundle_dir
+    code = f"""
 b = load_bundle({str(out)!r})
 X = np.array({X[:5].tolist()!r})
 mean, var, cvar = b.predict(X)
 print(json.dumps({{"mean": mean.tolist(), "var": var.tolist(), "cvar": cvar.tolist()}}))
 """
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
-    got = json.loads(r.stdout.strip().splitlines()[-1])
+    got = _run_isolated(code)
     tm, tv = model.predict(X[:5])
     np.testing.assert_allclose(got["mean"], tm, rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(got["var"], tv, rtol=1e-4, atol=1e-9)
@@ -235,23 +245,13 @@ def test_committed_default_bundle(solver):
     speeds = np.linspace(80.0, 4000.0, 50)
     X = np.column_stack([np.tile(truth, (50, 1)), speeds])
     code = f"""
-import sys, json, importlib.abc
-class Block(importlib.abc.MetaPathFinder):
-    def find_spec(self, name, path, target=None):
-        if name.split('.')[0] in ('torch', 'scipy', 'ross', 'offline_tools'):
-            raise ImportError('blocked: ' + name)
-sys.meta_path.insert(0, Block())
-import numpy as np
-from edge_runtime.bundle import load_bundle
 b = load_bundle()
 mean, var, cvar = b.predict(np.array({X.tolist()!r}))
 print(json.dumps({{"path": str(b.path), "ip": b.config["influential_parameters"],
                   "mean": mean.tolist(), "var": var.tolist(), "cvar": cvar.tolist()}}))
 """
     env = {k: v for k, v in os.environ.items() if k != "EDGE_DIAG_BUNDLE"}
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
-    assert r.returncode == 0, r.stderr
-    got = json.loads(r.stdout.strip().splitlines()[-1])
+    got = _run_isolated(code, env)
     assert got["path"].endswith("exported/six_stage_compressor")
     ip = got["ip"]
     assert ip["converged"] and ip["variance_mode"] == "bvs" and ip["rhat_max"] <= 1.01
