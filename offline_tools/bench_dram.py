@@ -5,7 +5,8 @@ noise level, the synthetic run-up of the calibration config. Both samplers get t
 log-likelihood (the same ensemble weights and BVS factors; pymcmcstat's side evaluates them
 with numpy in its own virtual environment, because pymcmcstat needs numpy<2 and scipy<1.12),
 the same starting points, the same initial proposal covariance and the same chain lengths;
-both evaluate the ensemble on one thread (onnxruntime here, numpy with one BLAS thread there).
+both evaluate the ensemble on one CPU thread (onnxruntime here, numpy with one BLAS thread there)
+unless `--device` puts ours on a torch device (a GPU), which the result records.
 Reported: ESS per second (bulk ESS from arviz, the smallest over parameters, summed over
 chains' pooled draws, over the sampler's wall time), the largest difference of posterior
 means in posterior standard deviations, and our R-hat.
@@ -80,7 +81,7 @@ def _problem_npz(path: Path, model, bvs, like: RunupLikelihood, starts_u, cov_u,
 
 
 def run_benchmark(
-    spec, solver, predict, model, bvs, cfg, ref_venv: Path, n_burn=20_000, n_keep=20_000, log=print
+    spec, solver, predict, model, bvs, cfg, ref_venv: Path, n_burn=20_000, n_keep=20_000, log=print, device="onnx"
 ) -> dict:
     """Run both samplers and compare (see module docstring)."""
     cfg = with_lengths(cfg, n_burn, n_keep)
@@ -124,6 +125,7 @@ def run_benchmark(
         "n_keep": n_keep,
         "noise_um": noise,
         "variance_mode": "bvs",
+        "ours_device": device,
         "ours_wall_s": ours_wall,
         "ref_wall_s": ref_wall,
         "ref_process_s": ref_total,

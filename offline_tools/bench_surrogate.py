@@ -145,13 +145,16 @@ def run_benchmark(
     out["targets_met"] = {
         "rmse_ratio_ge_2": bool(min(ratio) >= 2),
         "query_speedup_ge_1000": bool(out["query_speedup"] >= 1000),
+        "onnx_query_speedup_ge_1000": bool(out["query_speedup_onnx"] >= 1000),
     }
     if linear:
         lr = [out["gp_rmse_q1_um"] / out["de_linear_rmse_q1_um"], out["gp_rmse_q2_um"] / out["de_linear_rmse_q2_um"]]
         out["rmse_ratio_gp_over_de_linear"] = lr
         out["query_speedup_linear"] = out["gp_query_s"] / out["de_linear_query_s"]
         out["targets_met"]["linear_rmse_ratio_ge_2"] = bool(min(lr) >= 2)
+        out["query_speedup_linear_onnx"] = out["gp_query_s"] / out["de_linear_onnx_query_s"]
         out["targets_met"]["linear_query_speedup_ge_1000"] = bool(out["query_speedup_linear"] >= 1000)
+        out["targets_met"]["linear_onnx_query_speedup_ge_1000"] = bool(out["query_speedup_linear_onnx"] >= 1000)
     out["de_settings"] = de.to_dict()
     out["gp_settings"] = gp.to_dict()
     out["wall_s"] = time.perf_counter() - t0

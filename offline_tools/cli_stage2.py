@@ -17,6 +17,9 @@ __all__ = ["add_parsers", "add_bench_args", "bench_uq", "bench_dram", "bench_bun
 DEFAULT_DATA = Path("data/six_stage_compressor")
 
 
+DEVICE_HELP = "where the ensemble runs: onnx (onnxruntime, 1 CPU thread; default) or a torch device (cpu, cuda)"
+
+
 def onnx_predictor(de_dir: str | Path, threads: int = 1):
     """predict(X) -> (mean um, var um^2) through the ensemble's ONNX graph (what the edge runs)."""
     from .deep_ensemble import load_ensemble
@@ -31,6 +34,29 @@ def onnx_predictor(de_dir: str | Path, threads: int = 1):
         return mean.astype(np.float64), var.astype(np.float64)
 
     return predict, list(outputs), model
+
+
+def surrogate_predictor(de_dir: str | Path, device: str = "onnx"):
+    """predict(X) -> (mean um, var um^2) for the samplers: through onnxruntime on one CPU thread
+    (`device="onnx"`, what the edge runs) or through torch on a torch device ("cpu", "cuda",
+    "cuda:1", ...), where a GPU makes the chains' batched likelihood cheap."""
+    if device == "onnx":
+        return onnx_predictor(de_dir)
+    import torch
+
+    from .deep_ensemble import load_ensemble
+
+    try:
+        dev = torch.device(device)
+    except RuntimeError as err:
+        raise ValueError(f"--device: {err} (use onnx, cpu or cuda[:N])") from err
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"--device {device}: this torch build or machine has no CUDA device")
+    if dev.type == "cpu":
+        torch.set_num_threads(1)  # one thread, as onnxruntime here and the reference's BLAS in `bench dram`
+    model = load_ensemble(de_dir).to(dev)
+    outputs = list(getattr(model, "metadata", {}).get("outputs", ["q1", "q2"]))
+    return model.predict, outputs, model
 
 
 def _predictions(de_dir, corr_path, test_path):
@@ -107,7 +133,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     cfg = with_lengths(load_calibration_config(args.config), args.n_burn, args.n_keep)
     spec = load_model(args.model)
     solver = ImbalanceSolver(spec)
-    predict, _, model = onnx_predictor(args.de)
+    predict, _, model = surrogate_predictor(args.de, args.device)
     bvs = load_calibrators(Path(args.bvs or Path(args.de) / "bvs.json"))
     modes = tuple(args.modes.split(",")) if args.modes else VARIANCE_MODES
     noise = [float(v) for v in args.noise.split(",")] if args.noise else None
@@ -124,6 +150,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     meta = {
         "surrogate": str(args.de),
         "surrogate_weights_sha256": getattr(model, "metadata", {}).get("weights_sha256"),
+        "surrogate_device": args.device,
         "bvs_file": str(args.bvs or Path(args.de) / "bvs.json"),
         "model": {"name": spec.name, "sha256": spec.source_sha256},
         "config": str(args.config),
@@ -219,6 +246,7 @@ def add_parsers(sub, model_arg) -> None:
     c.add_argument("--noise", help="comma-separated noise levels in um (default: the config's)")
     c.add_argument("--n-burn", type=int, help="override the burn-in length")
     c.add_argument("--n-keep", type=int, help="override the kept chain length")
+    c.add_argument("--device", default="onnx", help=DEVICE_HELP)
     c.set_defaults(func=_cmd_calibrate)
 
     r = sub.add_parser("calibration-report", help="merge `calibrate` output directories into one Markdown report")
@@ -256,7 +284,7 @@ def bench_dram(args: argparse.Namespace) -> int:
     if not args.de:
         raise ValueError("bench dram needs --de (a trained deep-ensemble directory)")
     spec = load_model(args.model)
-    predict, _, model = onnx_predictor(args.de)
+    predict, _, model = surrogate_predictor(args.de, args.device)
     bvs = load_calibrators(Path(args.bvs or Path(args.de) / "bvs.json"))
     cfg = load_calibration_config(args.config)
     result = run_benchmark(
@@ -270,6 +298,7 @@ def bench_dram(args: argparse.Namespace) -> int:
         n_burn=args.n_burn,
         n_keep=args.n_keep,
         log=lambda m: print(m, file=sys.stderr),
+        device=args.device,
     )
     print(json.dumps(result))
     return 0
@@ -311,6 +340,7 @@ def add_bench_args(b) -> None:
     b.add_argument("--ref-venv", default="runs/venv-pymcmcstat", help="dram: pymcmcstat environment (made if absent)")
     b.add_argument("--n-burn", type=int, default=5000, help="dram: burn-in per chain, both samplers")
     b.add_argument("--n-keep", type=int, default=5000, help="dram: kept draws per chain, both samplers")
+    b.add_argument("--device", default="onnx", help="dram: our sampler's surrogate: " + DEVICE_HELP)
     b.add_argument("--candidates", help="bundle: comma-separated deep-ensemble directories (each with bvs.json)")
     b.add_argument("--latency-repeats", type=int, default=2000, help="bundle: timed onnxruntime calls per batch size")
     b.add_argument("--max-onnx-mb", type=float, default=5.0, help="bundle: largest ensemble.onnx allowed, MB")

@@ -125,18 +125,19 @@ class DeepEnsemble(nn.Module):
         X = np.atleast_2d(np.asarray(X, dtype=np.float64))
         if X.shape[1] != self.n_inputs:
             raise ValueError(f"X must have {self.n_inputs} columns, got shape {X.shape}")
-        dtype = self.weights[0].dtype
+        dtype, device = self.weights[0].dtype, self.weights[0].device  # wherever the model was moved
         means, vars_ = [], []
         for a in range(0, X.shape[0], chunk):
-            y = self(torch.as_tensor(X[a : a + chunk], dtype=dtype)).double()
+            y = self(torch.as_tensor(X[a : a + chunk], dtype=dtype, device=device)).double()
             means.append(y.mean(0))
             vars_.append(y.var(0, unbiased=False))
-        return torch.cat(means).numpy(), torch.cat(vars_).numpy()
+        return torch.cat(means).cpu().numpy(), torch.cat(vars_).cpu().numpy()
 
     @torch.no_grad()
     def predict_members(self, X: np.ndarray) -> np.ndarray:
         """Every member's prediction (M, n, p), micrometres."""
-        return self(torch.as_tensor(np.atleast_2d(X), dtype=self.weights[0].dtype)).double().numpy()
+        w = self.weights[0]
+        return self(torch.as_tensor(np.atleast_2d(X), dtype=w.dtype, device=w.device)).double().cpu().numpy()
 
     def architecture(self) -> dict:
         return {

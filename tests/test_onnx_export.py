@@ -40,3 +40,37 @@ def test_onnx_equals_torch(linear):
     tm, tv = m.predict(X)
     np.testing.assert_allclose(mean, tm, rtol=1e-5, atol=1e-6 * np.abs(tm).max())
     np.testing.assert_allclose(var, tv, rtol=1e-4, atol=1e-6 * np.abs(tv).max())
+
+
+def test_sampler_predictors_agree(tmp_path):
+    """`calibrate`/`bench dram --device`: the torch path and the onnxruntime path give the sampler
+    the same mean and variance; a device that is not there is a clear error, not a crash."""
+    from offline_tools.cli_stage2 import surrogate_predictor
+    from offline_tools.deep_ensemble import save_ensemble
+
+    rng = np.random.default_rng(1)
+    X = np.column_stack(
+        [
+            rng.uniform(1e-4, 1e-3, 200),
+            rng.uniform(0.5, 1.1, 200),
+            rng.uniform(5e-5, 1.5e-4, (200, 2)),
+            rng.uniform(10, 4000, 200),
+        ]
+    )
+    m = DeepEnsemble(3, (16, 16))
+    m.init_members([torch.Generator().manual_seed(k) for k in range(3)])
+    m.set_normaliser(Normaliser.fit(X, np.abs(rng.normal(size=(200, 2))) * 3))
+    save_ensemble(m, tmp_path / "de", {"inputs": NAMES, "outputs": ["q1", "q2"]})
+    threads = torch.get_num_threads()
+    try:
+        (mo, vo), (mt, vt) = (surrogate_predictor(tmp_path / "de", d)[0](X) for d in ("onnx", "cpu"))
+    finally:
+        torch.set_num_threads(threads)
+    assert mo.dtype == mt.dtype == np.float64 and mo.shape == mt.shape == (200, 2)
+    np.testing.assert_allclose(mt, mo, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(vt, vo, rtol=1e-3, atol=1e-6)
+    with pytest.raises(ValueError, match="--device"):
+        surrogate_predictor(tmp_path / "de", "not-a-device")
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="no CUDA device"):
+            surrogate_predictor(tmp_path / "de", "cuda")
