@@ -34,6 +34,7 @@ def measure_de(train: Dataset, test: Dataset, s: TrainSettings, prefix: str = "d
     rec = {
         **accuracy(mean, test, prefix),
         f"{prefix}_query_s": q["mean_s"],
+        f"{prefix}_onnx_query_s": onnx_query_s(model, query_rows(test), repeats),  # as the edge runs it
         f"{prefix}_train_s": rep["train_s"],
         f"{prefix}_peak_rss_gib": mem.peak_gib,
         f"{prefix}_peak_increase_gib": mem.increase_gib,
@@ -125,12 +126,10 @@ def run_benchmark(
     out: dict = {"n_train": len(train), "n_test": len(test), "torch_threads_train": torch.get_num_threads()}
     model, rec = measure_de(train, test, replace(de, linear_in_magnitude=False), "de")
     out.update(rec)
-    out["de_onnx_query_s"] = onnx_query_s(model, query_rows(test))
     say(f"DE: {rec['de_rmse_q1_um']:.4f} / {rec['de_rmse_q2_um']:.4f} um, {rec['de_train_s']:.0f} s")
     if linear:
         lin, rec = measure_de(train, test, replace(de, linear_in_magnitude=True), "de_linear")
         out.update(rec)
-        out["de_linear_onnx_query_s"] = onnx_query_s(lin, query_rows(test))
         say(f"DE linear: {rec['de_linear_rmse_q1_um']:.4f} / {rec['de_linear_rmse_q2_um']:.4f} um")
     if speedup_epochs > 0:
         out.update(measure_speedup(train, de, speedup_epochs))

@@ -31,6 +31,7 @@ _COLS = [
     ("nrmse_q1", "RMSE/std q1", "{:.4f}"),
     ("nrmse_q2", "RMSE/std q2", "{:.4f}"),
     ("query_s", "query [ms]", "ms"),
+    ("onnx_query_s", "query, onnxruntime [ms]", "ms"),  # DE only: the GP has no ONNX path
     ("train_s", "train [s]", "{:.0f}"),
     ("peak_rss_gib", "peak RSS [GiB]", "{:.2f}"),
     ("peak_increase_gib", "peak RSS increase [GiB]", "{:.2f}"),
@@ -92,7 +93,7 @@ def run_experiment(
 def _aggregate(name: str, n: int, kind: str, recs: list[dict], refused: str | None) -> dict:
     row = {"train_set": name, "n_train": n, "kind": kind, "repeats": len(recs), "refused": refused}
     for key, _, _ in _COLS:
-        vals = [r[f"{kind}_{key}"] for r in recs]
+        vals = [r[f"{kind}_{key}"] for r in recs if f"{kind}_{key}" in r]
         row[key] = float(np.mean(vals)) if vals else None
         row[key + "_std"] = float(np.std(vals)) if len(vals) > 1 else None
     return row
