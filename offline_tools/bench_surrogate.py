@@ -1,10 +1,12 @@
 """Benchmark: deep ensemble vs exact GP on one training set, evaluated on the 10k test set.
 
 `measure_de` / `measure_gp` train one surrogate and return its figures (test RMSE in
-micrometres, RMSE / test std, query time for one run-up of 50 speeds single-threaded,
-training time, peak RSS); `run_benchmark` adds the linear-in-magnitude DE, the batched vs
-sequential training speed-up (same members, same shuffles, a fixed number of epochs without
-early stopping so both do identical work), and the ratios the issue's targets are stated in.
+micrometres, RMSE / test std, query time for one run-up of 50 speeds single-threaded - the
+DE's through torch and through its ONNX graph in onnxruntime -, training time, peak RSS);
+`run_benchmark` adds the linear-in-magnitude DE, the batched vs sequential training speed-up
+(same members, same shuffles, a fixed number of epochs without early stopping so both do
+identical work), and the ratios the issue's targets are stated in: `query_speedup` (DE through
+torch) and `query_speedup_onnx` (DE as the edge runs it), each against the GP's exact query.
 """
 
 from __future__ import annotations
