@@ -32,11 +32,12 @@ def measure_de(train: Dataset, test: Dataset, s: TrainSettings, prefix: str = "d
     with PeakMemory() as mem:
         model, rep = train_ensemble(train, s)
     mean, var = model.predict(test.X)
-    q = query_time(model.predict, query_rows(test), repeats=repeats)
+    rows = query_rows(test)
+    q = query_time(model.predict, rows, repeats=repeats)
     rec = {
         **accuracy(mean, test, prefix),
         f"{prefix}_query_s": q["mean_s"],
-        f"{prefix}_onnx_query_s": onnx_query_s(model, query_rows(test), repeats),  # as the edge runs it
+        f"{prefix}_onnx_query_s": onnx_query_s(model, rows, repeats),  # as the edge runs it
         f"{prefix}_train_s": rep["train_s"],
         f"{prefix}_peak_rss_gib": mem.peak_gib,
         f"{prefix}_peak_increase_gib": mem.increase_gib,

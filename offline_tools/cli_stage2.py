@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["add_parsers", "add_bench_args", "bench_uq", "bench_dram", "bench_bundle", "onnx_predictor"]
+__all__ = ["add_parsers", "add_bench_args", "bench_uq", "bench_dram", "bench_bundle", "surrogate_predictor"]
 
 DEFAULT_DATA = Path("data/six_stage_compressor")
 
@@ -20,49 +20,43 @@ DEFAULT_DATA = Path("data/six_stage_compressor")
 DEVICE_HELP = "where the ensemble runs: onnx (onnxruntime, 1 CPU thread; default) or a torch device (cpu, cuda)"
 
 
-def onnx_predictor(de_dir: str | Path, threads: int = 1):
-    """predict(X) -> (mean um, var um^2) through the ensemble's ONNX graph (what the edge runs)."""
+def surrogate_predictor(de_dir: str | Path, device: str = "onnx", threads: int = 1):
+    """(predict, output names, model): predict(X) -> (mean um, var um^2) of the trained ensemble
+    in `de_dir`, through its ONNX graph in onnxruntime (`device="onnx"`, what the edge runs) or
+    through torch on a torch device ("cpu", "cuda", "cuda:1", ...: a GPU makes the samplers'
+    batched likelihood cheap); `threads` CPU threads either way."""
+    import torch
+
     from .deep_ensemble import load_ensemble
     from .onnx_export import ensemble_session
 
+    dev = None
+    if device != "onnx":  # check the device before loading anything
+        try:
+            dev = torch.device(device)
+        except RuntimeError as err:
+            raise ValueError(f"--device: {err} (use onnx, cpu or cuda[:N])") from err
+        if dev.type == "cuda" and not torch.cuda.is_available():
+            raise ValueError(f"--device {device}: this torch build or machine has no CUDA device")
     model = load_ensemble(de_dir)
     outputs = list(getattr(model, "metadata", {}).get("outputs", ["q1", "q2"]))
+    if dev is not None:
+        if dev.type == "cpu":
+            torch.set_num_threads(threads)
+        return model.to(dev).predict, outputs, model
     sess, _ = ensemble_session(model, outputs, threads)
 
     def predict(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         mean, var = sess.run(["mean", "var"], {"x": np.asarray(X, dtype=np.float32)})
         return mean.astype(np.float64), var.astype(np.float64)
 
-    return predict, list(outputs), model
-
-
-def surrogate_predictor(de_dir: str | Path, device: str = "onnx"):
-    """predict(X) -> (mean um, var um^2) for the samplers: through onnxruntime on one CPU thread
-    (`device="onnx"`, what the edge runs) or through torch on a torch device ("cpu", "cuda",
-    "cuda:1", ...), where a GPU makes the chains' batched likelihood cheap."""
-    if device == "onnx":
-        return onnx_predictor(de_dir)
-    import torch
-
-    from .deep_ensemble import load_ensemble
-
-    try:
-        dev = torch.device(device)
-    except RuntimeError as err:
-        raise ValueError(f"--device: {err} (use onnx, cpu or cuda[:N])") from err
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"--device {device}: this torch build or machine has no CUDA device")
-    if dev.type == "cpu":
-        torch.set_num_threads(1)  # one thread, as onnxruntime here and the reference's BLAS in `bench dram`
-    model = load_ensemble(de_dir).to(dev)
-    outputs = list(getattr(model, "metadata", {}).get("outputs", ["q1", "q2"]))
-    return model.predict, outputs, model
+    return predict, outputs, model
 
 
 def _predictions(de_dir, corr_path, test_path):
     from .dataset import load_dataset
 
-    predict, outputs, _ = onnx_predictor(de_dir, threads=2)
+    predict, outputs, _ = surrogate_predictor(de_dir, threads=2)
     out = []
     for path in (corr_path, test_path):
         ds = load_dataset(path)
