@@ -4,12 +4,14 @@ For every training set and every repeat r (seed = base seed + r) a DE is trained
 given settings and a GP is tuned over the jitters (lowest test RMSE); figures are averaged over
 the repeats that ran. A GP the memory guard refuses is recorded as such, with the guard's
 message (an estimate, not a measurement), and nothing else is reported for it. Writes
-`results.jsonl` (one line per training), `table.md` (like the seed's Table 4.6) and `fig_q1.png`
-(like Fig. 4.7: q1 across speed, simulation vs DE vs GP with 95 % bands).
+`results.jsonl` (one line per training, appended as each finishes, so a rerun resumes),
+`table.md` (like the seed's Table 4.6), `fig_q1.png` (like Fig. 4.7: q1 across speed,
+simulation vs DE vs GP with 95 % bands) and repeat 0's models under `models/`.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 from collections.abc import Callable
 from dataclasses import replace
@@ -19,9 +21,11 @@ import numpy as np
 
 from .bench_surrogate import measure_de, measure_gp
 from .dataset import Dataset
+from .deep_ensemble import load_ensemble, save_ensemble
 from .deep_ensemble_training import TrainSettings
-from .gaussian_process import JITTERS, GPSettings
+from .gaussian_process import JITTERS, GPSettings, load_gp, save_gp
 from .gp_memory import InsufficientMemoryError
+from .results_journal import append_record, read_records
 
 __all__ = ["run_experiment", "write_table", "plot_query"]
 
@@ -38,6 +42,21 @@ _COLS = [
 ]
 
 
+def _context(name: str, train: Dataset, test: Dataset, kind: str, settings, jitters) -> dict:
+    """What must match for a stored `kind` record to count as this run's (the repeat's seed offset aside)."""
+    ctx = {"train_set": name, "train": train.meta.get("name"), "n_train": len(train), "test": test.meta.get("name")}
+    if kind == "de":
+        return {**ctx, "de": settings.to_dict()}
+    gp_d = {k: v for k, v in settings.to_dict().items() if k not in ("jitter", "memory_limit_bytes")}
+    return {**ctx, "gp": gp_d, "jitters": [float(j) for j in jitters]}
+
+
+def _model_dir(out: Path, kind: str, ctx: dict) -> Path:
+    """Where repeat 0's model of this context is kept (named by the context, so runs do not clash)."""
+    digest = hashlib.sha256(json.dumps(ctx, sort_keys=True).encode()).hexdigest()[:12]
+    return out / "models" / f"{ctx['train_set']}_{kind}_{digest}"
+
+
 def run_experiment(
     trains: dict[str, Dataset],
     test: Dataset,
@@ -49,45 +68,94 @@ def run_experiment(
     gp_repeats: int | None = None,
     log: Callable[[str], None] | None = None,
 ) -> dict:
-    """Run the experiment; returns {"rows": aggregated table rows, "table", "figure", "results"}.
+    """Run or resume the experiment; returns {"rows", "table", "figure", "results", "ran", "skipped"}.
 
     gp_repeats (default: repeats) limits the GP trainings per set: the GP costs most here.
+    Every finished training is appended to `out/results.jsonl` at once; a rerun with the same
+    settings and `out` skips the trainings recorded there (records of other settings are kept,
+    not used). Repeat 0's models are saved in `out/models/<set>_<kind>_<settings hash>/` so
+    the figure can be redrawn after a resume.
     """
     gp_repeats = repeats if gp_repeats is None else gp_repeats
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    results = out / "results.jsonl"
     say = log or (lambda m: None)
-    records, rows, fig_models = [], [], None
-    with (out / "results.jsonl").open("w") as f:
-        for name, train in trains.items():
-            per = {"de": [], "gp": []}
-            gp_refused = None
-            for r in range(repeats):
-                model, rec = measure_de(train, test, replace(de, seed=de.seed + r), "de")
-                per["de"].append(rec)
-                say(f"{name} repeat {r}: DE {rec['de_rmse_q1_um']:.4f}/{rec['de_rmse_q2_um']:.4f} um")
-                gpm = None
-                if gp_refused is None and r < gp_repeats:
-                    try:
-                        gpm, grec = measure_gp(train, test, replace(gp, seed=gp.seed + r), jitters, log=say)
-                        per["gp"].append(grec)
-                    except InsufficientMemoryError as err:
-                        gp_refused = str(err)
-                        say(f"{name}: GP refused by the memory guard: {err}")
-                if fig_models is None and gpm is not None:
-                    fig_models = (model, gpm, name)
-                for kind in ("de", "gp"):
-                    if per[kind] and len(per[kind]) == r + 1:
-                        rec = {"train_set": name, "n_train": len(train), "repeat": r, "kind": kind, **per[kind][-1]}
-                        f.write(json.dumps(rec) + "\n")
-                        f.flush()
-                        records.append(rec)
+    stored = read_records(results)
+    rows, fig_models, ran, skipped = [], None, 0, 0
+    for name, train in trains.items():
+        ctx = {k: _context(name, train, test, k, st, jitters) for k, st in (("de", de), ("gp", gp))}
+        # a refusal is not reused: the guard is asked again, the memory may have changed
+        done = {
+            (r["repeat"], r["kind"]): r
+            for r in stored
+            if r.get("kind") in ctx and r.get("context") == ctx[r["kind"]] and not r.get("refused")
+        }
+        per = {"de": [], "gp": []}
+        gp_refused = None
+        for r in range(repeats):
+            models = {}
             for kind in ("de", "gp"):
-                rows.append(_aggregate(name, len(train), kind, per[kind], gp_refused if kind == "gp" else None))
+                if kind == "gp" and (gp_refused is not None or r >= gp_repeats):
+                    continue
+                if (r, kind) in done:
+                    per[kind].append(done[(r, kind)])
+                    skipped += 1
+                    continue
+                try:
+                    if kind == "de":
+                        models[kind], rec = measure_de(train, test, replace(de, seed=de.seed + r), "de")
+                    else:
+                        models[kind], rec = measure_gp(train, test, replace(gp, seed=gp.seed + r), jitters, log=say)
+                except InsufficientMemoryError as err:  # only the GP is guarded
+                    gp_refused = str(err)
+                    say(f"{name}: GP refused by the memory guard: {err}")
+                    rec = {"refused": gp_refused}
+                rec = {"train_set": name, "n_train": len(train), "repeat": r, "kind": kind, "context": ctx[kind], **rec}
+                append_record(results, rec)
+                if rec.get("refused"):
+                    continue
+                ran += 1
+                per[kind].append(rec)
+                q = rec[f"{kind}_rmse_q1_um"], rec[f"{kind}_rmse_q2_um"]
+                say(f"{name} repeat {r}: {kind.upper()} {q[0]:.4f}/{q[1]:.4f} um")
+                if r == 0:  # for the figure, should a later run resume past repeat 0
+                    where = _model_dir(out, kind, ctx[kind])
+                    if kind == "de":
+                        save_ensemble(models[kind], where, models[kind].metadata)
+                    else:
+                        save_gp(models[kind], where)
+            if fig_models is None and r == 0 and len(per["gp"]) == 1:
+                fig_models = (*_repeat0_models(models, out, ctx), name)
+        for kind in ("de", "gp"):
+            rows.append(_aggregate(name, len(train), kind, per[kind], gp_refused if kind == "gp" else None))
     table = write_table(rows, out / "table.md")
-    fig = plot_query(*fig_models, test, out / "fig_q1.png") if fig_models else None
+    fig = None
+    if fig_models is not None and None not in fig_models:
+        fig = plot_query(*fig_models, test, out / "fig_q1.png")
+    elif fig_models is not None:
+        say(f"figure not drawn: repeat 0's models of this run are not in {out / 'models'}")
     (out / "table.json").write_text(json.dumps(rows, indent=2))
-    return {"rows": rows, "table": str(table), "figure": str(fig) if fig else None, "results": str(f.name)}
+    return {
+        "rows": rows,
+        "table": str(table),
+        "figure": str(fig) if fig else None,
+        "results": str(results),
+        "ran": ran,
+        "skipped": skipped,
+    }
+
+
+def _repeat0_models(models: dict, out: Path, ctx: dict) -> tuple:
+    """Repeat 0's (DE, GP) of a set: the ones just trained, else the saved ones (None if absent)."""
+    found = []
+    for kind, load, marker in (("de", load_ensemble, "model.json"), ("gp", load_gp, "gp.json")):
+        d = _model_dir(out, kind, ctx[kind])
+        if kind in models:
+            found.append(models[kind])
+        else:
+            found.append(load(d) if (d / marker).exists() else None)
+    return tuple(found)
 
 
 def _aggregate(name: str, n: int, kind: str, recs: list[dict], refused: str | None) -> dict:

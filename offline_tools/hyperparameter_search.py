@@ -3,14 +3,12 @@
 Stage 1: one network (M = 1) for every hidden layers x width x batch size of the grid;
 stage 2: ensemble sizes with the best stage-1 architecture. Lowest test RMSE wins (the seed's
 rule; the RMSE over both outputs, micrometres). Every finished configuration is appended to a
-JSON-lines file at once (flushed and fsynced), and a restart skips the configurations whose
+JSON-lines file at once (`results_journal`: flushed and fsynced), and a restart skips the configurations whose
 record is there with the same settings, so an interrupted search loses at most one training.
 """
 
 from __future__ import annotations
 
-import json
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -20,9 +18,10 @@ import numpy as np
 
 from .dataset import Dataset
 from .deep_ensemble_training import TrainSettings, train_ensemble
+from .results_journal import append_record, read_records
 from .surrogate_eval import rmse
 
-__all__ = ["Grid", "run_search", "read_results", "results_table"]
+__all__ = ["Grid", "run_search", "results_table"]
 
 
 @dataclass(frozen=True)
@@ -33,26 +32,6 @@ class Grid:
     widths: tuple[int, ...] = (256, 512, 1024)
     batches: tuple[int, ...] = (256, 512, 1024)
     members: tuple[int, ...] = (5, 10, 25, 50)
-
-
-def read_results(path: Path) -> list[dict]:
-    """Records in a results file; a torn last line (interrupted write) is ignored."""
-    if not path.exists():
-        return []
-    out = []
-    for line in path.read_text().splitlines():
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue
-    return out
-
-
-def _append(path: Path, record: dict) -> None:
-    with path.open("a") as f:
-        f.write(json.dumps(record) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
 
 
 def _context(base: TrainSettings, train: Dataset, test: Dataset) -> dict:
@@ -96,7 +75,7 @@ def run_search(
     path = Path(results)
     path.parent.mkdir(parents=True, exist_ok=True)
     ctx = _context(base, train, test)
-    done = [r for r in read_results(path) if r.get("context") == ctx]
+    done = [r for r in read_records(path) if r.get("context") == ctx]
 
     def find(stage, L, W, B, M):
         for r in done:
@@ -114,7 +93,7 @@ def run_search(
             return r
         s = replace(base, hidden=(W,) * L, batch_size=B, n_members=M, mode="batched")
         r = _run_one(train, test, s, stage, ctx)
-        _append(path, r)
+        append_record(path, r)
         done.append(r)
         ran += 1
         if log is not None:

@@ -8,7 +8,8 @@ import pytest
 from surrogate_fixtures import synthetic
 
 from offline_tools.deep_ensemble_training import TrainSettings
-from offline_tools.hyperparameter_search import Grid, read_results, run_search
+from offline_tools.hyperparameter_search import Grid, run_search
+from offline_tools.results_journal import read_records
 
 pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
@@ -20,7 +21,7 @@ def test_tiny_grid_runs_and_resumes(tmp_path):
     path = tmp_path / "results.jsonl"
     first = run_search(train, test, path, grid, base)
     assert first["ran"] == 4 and first["skipped"] == 0
-    recs = read_results(path)
+    recs = read_records(path)
     assert [r["stage"] for r in recs] == ["architecture"] * 2 + ["ensemble"] * 2
     assert first["best_ensemble"]["layers"] == first["best_architecture"]["layers"]
     # an interrupted write leaves a torn line: ignored; finished configurations are skipped
