@@ -6,7 +6,7 @@ offline-tools bench simulator   ROSS vs our exact solver (JSON on the last stdou
 offline-tools train-de   train a deep-ensemble surrogate (saved as state dict + JSON)
 offline-tools train-gp   train the exact-GP baseline (memory-guarded)
 offline-tools tune       the deep ensemble's resumable hyperparameter grid
-offline-tools experiment1        DE vs GP on the 10k/20k/50k training sets (table + figure)
+offline-tools experiment1        DE vs GP on the 10k/20k/50k training sets (table + figure; resumable)
 offline-tools bench surrogate   DE vs GP on the 10k training set (JSON on the last stdout line)
 offline-tools uq         validate and correct the surrogate variance (ENCE, ZVE, BVS)
 offline-tools calibrate  DRAM calibration of the clearances from a run-up
@@ -319,7 +319,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     g = sub.add_parser("train-gp", help="train the exact GP baseline; writes gp.pt + gp.json")
     data_args(g)
-    gp_args(g)
+    gp_args(g, tuned=False)
     g.add_argument("--jitter", type=float, default=0.1, help="noise variance on normalised outputs (default 0.1)")
     g.add_argument("--out", default="runs/gp", help="output directory (default runs/gp)")
     g.set_defaults(func=_cmd_train_gp)
@@ -333,13 +333,19 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--results", default="runs/tune/results.jsonl", help="results file; a rerun resumes it")
     u.set_defaults(func=_cmd_tune)
 
-    e = sub.add_parser("experiment1", help="DE vs GP on the 10k/20k/50k training sets: table + figure")
+    e = sub.add_parser(
+        "experiment1", help="DE vs GP on the 10k/20k/50k training sets: table + figure (a rerun into --out resumes)"
+    )
     surrogate_args(e)
     gp_args(e, gp_fit_points=1000)
     e.add_argument("--sizes", default="10k,20k,50k", help="training sets (default 10k,20k,50k)")
     e.add_argument("--repeats", type=int, default=5, help="independent trainings per set (default 5)")
     e.add_argument("--gp-repeats", type=int, default=None, help="GP trainings per set (default: --repeats)")
-    e.add_argument("--out", default="runs/experiment1", help="output directory (default runs/experiment1)")
+    e.add_argument(
+        "--out",
+        default="runs/experiment1",
+        help="output directory (default runs/experiment1); trainings recorded there with the same settings are skipped",
+    )
     e.set_defaults(func=_cmd_experiment1)
     return p
 
@@ -375,8 +381,8 @@ def surrogate_args(sp, members=10, width=256, layers=3, max_epochs=1000, batch=T
     )
 
 
-def gp_args(sp, gp_fit_points=None) -> None:
-    """Exact-GP options."""
+def gp_args(sp, gp_fit_points=None, tuned: bool = True) -> None:
+    """Exact-GP options; `tuned`: the command tunes over --jitters (train-gp takes one --jitter)."""
     sp.add_argument(
         "--gp-fit-points",
         type=int,
@@ -385,7 +391,8 @@ def gp_args(sp, gp_fit_points=None) -> None:
     )
     sp.add_argument("--gp-max-iter", type=int, default=1000, help="GP Adam iterations limit (default 1000)")
     sp.add_argument("--memory-limit-gib", type=float, default=None, help="GP memory limit (default MemAvailable)")
-    sp.add_argument("--jitters", default="0.1,0.5,0.75", help="GP jitters tuned over (default 0.1,0.5,0.75)")
+    if tuned:
+        sp.add_argument("--jitters", default="0.1,0.5,0.75", help="GP jitters tuned over (default 0.1,0.5,0.75)")
 
 
 def main(argv: list[str] | None = None) -> int:
