@@ -19,6 +19,7 @@ returned in micrometres and micrometres^2 (latent f; add `noise=True` for y).
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -67,37 +68,69 @@ def _exact_gp_class():
     return ExactGP
 
 
+class _ExactNegMLL(torch.autograd.Function):
+    """-log N(y | 0, K + jitter I) / n with the closed-form gradient dL/dK = (K^-1 - a a^T) / (2n).
+
+    Same value as GPyTorch's `ExactMarginalLogLikelihood` on the Cholesky path (no priors are
+    registered), but the backward pass is one `cholesky_inverse` instead of autograd through the
+    Cholesky factorisation: measured here at n = 2000 (float64, one thread) 3.4 s -> 0.8 s per
+    Adam iteration, which is what lets the hyperparameters be fitted on more rows.
+    """
+
+    @staticmethod
+    def forward(ctx, K: torch.Tensor, y: torch.Tensor, jitter: float) -> torch.Tensor:
+        n = y.shape[0]
+        Kj = K.detach().clone()
+        Kj.diagonal().add_(jitter)
+        L, info = torch.linalg.cholesky_ex(Kj)
+        del Kj
+        if int(info) != 0:
+            raise ValueError(
+                f"K + jitter I is not positive definite (jitter {jitter}, n {n}, leading minor {int(info)}); "
+                "use a larger jitter"
+            )
+        alpha = torch.cholesky_solve(y.reshape(n, 1), L)
+        ctx.save_for_backward(L, alpha)
+        quad = (y.reshape(n, 1) * alpha).sum()
+        logdet = 2.0 * torch.log(torch.diagonal(L)).sum()
+        return 0.5 * (quad + logdet + n * math.log(2.0 * math.pi)) / n
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        L, alpha = ctx.saved_tensors
+        n = L.shape[0]
+        G = torch.cholesky_inverse(L)  # (K + jitter I)^-1
+        G.sub_(alpha @ alpha.T).mul_(0.5 * grad / n)
+        return G, None, None
+
+
 def fit_hyperparameters(x: torch.Tensor, y: torch.Tensor, s: GPSettings) -> tuple[dict[str, torch.Tensor], dict]:
-    """Fit l (d,) and s^2 of one output by Adam on the exact MLL; returns (best hyperparameters, report)."""
+    """Fit l (d,) and s^2 of one output by Adam on the exact MLL; returns (best hyperparameters, report).
+
+    GPyTorch's ScaleKernel(RBF) and its positivity constraints give K(theta); the MLL and its
+    gradient in K are `_ExactNegMLL` (exact Cholesky, never CG/Lanczos).
+    """
     import gpytorch
 
-    lik = gpytorch.likelihoods.GaussianLikelihood()
-    lik.noise = s.jitter
-    lik.raw_noise.requires_grad_(False)  # the jitter is fixed, not learnt
-    model = _exact_gp_class()(x, y, lik).to(x.dtype)
-    mll = gpytorch.mlls.ExactMarginalLogLikelihood(lik, model)
-    params = [p for p in model.parameters() if p.requires_grad]
-    opt = torch.optim.Adam(params, lr=s.lr)
+    model = _exact_gp_class()(x, y, gpytorch.likelihoods.GaussianLikelihood()).to(x.dtype)
+    kernel = model.covar_module
+    opt = torch.optim.Adam(list(kernel.parameters()), lr=s.lr)
     stop = EarlyStopping(1, s.patience, s.min_delta)
     best = None
-    model.train()
     it = 0
-    # max_cholesky_size: always the exact Cholesky path, never CG/Lanczos approximations
-    with gpytorch.settings.max_cholesky_size(10**9), gpytorch.settings.cholesky_max_tries(6):
-        for it in range(1, s.max_iter + 1):
-            opt.zero_grad(set_to_none=True)
-            loss = -mll(model(x), y)
-            if stop.update(np.array([loss.item()]), it)[0]:
-                best = _hyper(model, s.jitter)
-            if stop.stopped[0]:
-                break
-            loss.backward()
-            opt.step()
+    for it in range(1, s.max_iter + 1):
+        opt.zero_grad(set_to_none=True)
+        loss = _ExactNegMLL.apply(kernel(x).to_dense(), y, float(s.jitter))
+        if stop.update(np.array([loss.item()]), it)[0]:
+            best = _hyper(kernel, s.jitter)
+        if stop.stopped[0]:
+            break
+        loss.backward()
+        opt.step()
     return best, {"iterations": it, "best_iteration": int(stop.best_epoch[0]), "neg_mll_per_point": float(stop.best[0])}
 
 
-def _hyper(model, jitter: float) -> dict[str, torch.Tensor]:
-    k = model.covar_module
+def _hyper(k, jitter: float) -> dict[str, torch.Tensor]:
     return {
         "lengthscale": k.base_kernel.lengthscale.detach().reshape(-1).clone(),
         "outputscale": k.outputscale.detach().reshape(()).clone(),

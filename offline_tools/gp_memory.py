@@ -1,9 +1,9 @@
 """Memory guard of the exact GP: estimate the n x n matrices before allocating any of them.
 
-An exact GP on n points needs several dense n x n float64 matrices at once. Fitting (GPyTorch,
-Cholesky path, with autograd) holds the distance/kernel intermediates, K + jitter I, its
-Cholesky factor and the backward pass's working copies; conditioning holds K then L. The copy
-counts below were measured on this machine (peak RSS growth / (8 n^2): 9.5 while fitting at
+An exact GP on n points needs several dense n x n float64 matrices at once. Fitting (GPyTorch's
+kernel with autograd, our closed-form MLL gradient) holds the distance/kernel intermediates,
+the Cholesky factor of K + jitter I, K^-1 and the gradient; conditioning holds K then L. The
+copy counts below were measured on this machine (peak RSS growth / (8 n^2): 6.3 while fitting at
 n = 3000, 4.1 while conditioning two outputs at n = 5000) and rounded up. For the seed's 50k
 case one float64 matrix alone is 18.6 GiB.
 """
@@ -21,7 +21,7 @@ __all__ = [
     "check_gp_memory",
 ]
 
-FIT_MATRIX_COPIES = 10  # simultaneous n_fit x n_fit matrices while fitting one output (forward + backward)
+FIT_MATRIX_COPIES = 7  # simultaneous n_fit x n_fit matrices while fitting one output (forward + backward)
 CONDITION_MATRIX_COPIES = 3  # n x n temporaries while conditioning one output (d2, K, L), plus one L kept per output
 GIB = 2.0**30
 

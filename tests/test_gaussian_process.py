@@ -86,3 +86,37 @@ def test_fit_subset_is_whole_runups():
     ds = synthetic(n_queries=12, speeds=15)
     _, meta = train_gp(ds, replace(TINY, fit_points=50, max_iter=3))
     assert meta["n_fit_rows"] % 15 == 0 and meta["n_fit_rows"] <= 50 and meta["n_condition_rows"] == len(ds)
+
+
+def test_closed_form_mll_gradient_equals_gpytorch_autograd():
+    """`_ExactNegMLL` (value and dL/dtheta via (K^-1 - a a^T)/2n) against GPyTorch's exact MLL."""
+    import gpytorch
+
+    from offline_tools.gaussian_process import _exact_gp_class, _ExactNegMLL
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(120, 5, generator=g, dtype=torch.float64)
+    y = torch.sin(x.sum(1)) + 0.1 * torch.randn(120, generator=g, dtype=torch.float64)
+    lik = gpytorch.likelihoods.GaussianLikelihood().double()
+    lik.noise = 0.1
+    m = _exact_gp_class()(x, y, lik).double()
+    m.covar_module.base_kernel.lengthscale = torch.tensor([0.7, 1.1, 1.5, 0.9, 2.0], dtype=torch.float64)
+    m.covar_module.outputscale = 1.3
+    m.train()
+    params = [m.covar_module.raw_outputscale, m.covar_module.base_kernel.raw_lengthscale]
+    with gpytorch.settings.max_cholesky_size(10**9):
+        ref = -gpytorch.mlls.ExactMarginalLogLikelihood(lik, m)(m(x), y)
+    ref_grad = torch.autograd.grad(ref, params)
+    ours = _ExactNegMLL.apply(m.covar_module(x).to_dense(), y, float(lik.noise))
+    grad = torch.autograd.grad(ours, params)
+    assert ours.item() == pytest.approx(ref.item(), rel=1e-7)
+    for a, b in zip(grad, ref_grad, strict=True):
+        np.testing.assert_allclose(a.numpy(), b.numpy(), rtol=1e-6, atol=1e-9)
+
+
+def test_non_positive_definite_kernel_is_a_clear_error():
+    from offline_tools.gaussian_process import _ExactNegMLL
+
+    K = -torch.eye(4, dtype=torch.float64)
+    with pytest.raises(ValueError, match="not positive definite .*jitter 0.1"):
+        _ExactNegMLL.apply(K, torch.ones(4, dtype=torch.float64), 0.1)
