@@ -127,6 +127,7 @@ def _gp_settings(args: argparse.Namespace, **over):
     limit = None if args.memory_limit_gib is None else int(args.memory_limit_gib * 2**30)
     return GPSettings(
         fit_points=args.gp_fit_points or None,
+        fit_subset=args.gp_fit_subset,
         max_iter=args.gp_max_iter,
         seed=args.seed,
         memory_limit_bytes=limit,
@@ -387,7 +388,13 @@ def gp_args(sp, gp_fit_points=None, tuned: bool = True) -> None:
         "--gp-fit-points",
         type=int,
         default=gp_fit_points,
-        help=f"fit GP hyperparameters on this many rows (whole run-ups; 0: all; default {gp_fit_points or 'all'})",
+        help=f"fit GP hyperparameters on this many rows (0: all; default {gp_fit_points or 'all'})",
+    )
+    sp.add_argument(
+        "--gp-fit-subset",
+        choices=["rows", "runups"],
+        default="rows",
+        help="how the --gp-fit-points subset is drawn: random rows (default) or whole run-ups",
     )
     sp.add_argument("--gp-max-iter", type=int, default=1000, help="GP Adam iterations limit (default 1000)")
     sp.add_argument("--memory-limit-gib", type=float, default=None, help="GP memory limit (default MemAvailable)")

@@ -9,8 +9,8 @@ The jitter (on normalised outputs) is the tuned hyperparameter, from {0.1, 0.5, 
 are fitted by Adam on the exact marginal log-likelihood (Cholesky, no CG/Lanczos), with the
 ensemble's early-stopping rule applied to the training loss -MLL/n.
 
-Hyperparameters may be fitted on a query-wise subset (`fit_points`) and the posterior then
-conditioned on every training row; prediction is the exact posterior of f written out:
+Hyperparameters may be fitted on a subset (`fit_points` random rows, or whole run-ups) and the
+posterior then conditioned on every training row; prediction is the exact posterior of f written out:
   K = k(X, X) + jitter I = L L^T,  alpha = K^-1 y_n,
   mean(x*) = k*^T alpha,  var(x*) = s^2 - |L^-1 k*|^2          (Rasmussen & Williams Alg. 2.1)
 returned in micrometres and micrometres^2 (latent f; add `noise=True` for y).
@@ -32,9 +32,19 @@ from .dataset import Dataset
 from .gp_memory import check_gp_memory
 from .surrogate_data import EarlyStopping, Normaliser, read_saved
 
-__all__ = ["GPSettings", "GPSurrogate", "fit_hyperparameters", "train_gp", "save_gp", "load_gp", "JITTERS"]
+__all__ = [
+    "GPSettings",
+    "GPSurrogate",
+    "fit_hyperparameters",
+    "train_gp",
+    "save_gp",
+    "load_gp",
+    "JITTERS",
+    "FIT_SUBSETS",
+]
 
 JITTERS = (0.1, 0.5, 0.75)
+FIT_SUBSETS = ("rows", "runups")
 FORMAT_VERSION = 1
 
 
@@ -46,8 +56,13 @@ class GPSettings:
     patience: int = 10
     min_delta: float = 1e-4
     fit_points: int | None = None  # None: fit the hyperparameters on every training row
+    fit_subset: str = "rows"  # how a fit_points subset is drawn: "rows" (random rows) or "runups" (whole run-ups)
     seed: int = 0
     memory_limit_bytes: int | None = None  # None: MemAvailable from /proc/meminfo
+
+    def __post_init__(self) -> None:
+        if self.fit_subset not in FIT_SUBSETS:
+            raise ValueError(f"fit_subset must be one of {', '.join(FIT_SUBSETS)}, got {self.fit_subset!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -180,6 +195,23 @@ class GPSurrogate:
         return mean, (v * self.norm.y_std**2 if var else None)
 
 
+def _fit_rows(train: Dataset, n_fit: int, s: GPSettings) -> np.ndarray:
+    """The rows the hyperparameters are fitted on, sorted.
+
+    "rows": n_fit random rows, which spread over (almost) every run-up's parameter set; "runups":
+    whole run-ups, n_fit // 50 parameter sets only. Measured on the compressor's 10k set (jitter
+    0.1, 1000 rows): test RMSE q1 / q2 0.56 / 0.59 um from random rows vs 0.93 / 0.52 um from
+    whole run-ups (docs/surrogates.md), so random rows are the default.
+    """
+    rng = np.random.default_rng(s.seed)
+    if s.fit_subset == "rows":
+        return np.sort(rng.permutation(len(train))[:n_fit])
+    qs = rng.permutation(np.unique(train.query))
+    counts = np.bincount(train.query)[qs]
+    chosen = qs[: max(1, int(np.searchsorted(np.cumsum(counts), n_fit, side="right")))]
+    return np.flatnonzero(np.isin(train.query, chosen))
+
+
 def train_gp(train: Dataset, s: GPSettings, progress: Callable[[int], None] | None = None) -> tuple[GPSurrogate, dict]:
     """Memory check, hyperparameter fit per output, conditioning on all rows; returns (gp, report)."""
     n = len(train)
@@ -189,13 +221,7 @@ def train_gp(train: Dataset, s: GPSettings, progress: Callable[[int], None] | No
     norm = Normaliser.fit(train.X, train.Y)
     X_n = torch.as_tensor(norm.x(train.X), dtype=torch.float64)
     Y_n = torch.as_tensor(norm.y(train.Y), dtype=torch.float64)
-    rows = np.arange(n)
-    if n_fit < n:  # whole run-ups, as for the validation split
-        rng = np.random.default_rng(s.seed)
-        qs = rng.permutation(np.unique(train.query))
-        counts = np.bincount(train.query)[qs]
-        chosen = qs[: max(1, int(np.searchsorted(np.cumsum(counts), n_fit, side="right")))]
-        rows = np.flatnonzero(np.isin(train.query, chosen))
+    rows = np.arange(n) if n_fit == n else _fit_rows(train, n_fit, s)
     t0 = time.perf_counter()
     hypers, fits = [], []
     for k in range(Y_n.shape[1]):

@@ -84,7 +84,7 @@ def test_gp_save_load_round_trip(fitted, tmp_path):
 
 def test_fit_subset_is_whole_runups():
     ds = synthetic(n_queries=12, speeds=15)
-    _, meta = train_gp(ds, replace(TINY, fit_points=50, max_iter=3))
+    _, meta = train_gp(ds, replace(TINY, fit_points=50, max_iter=3, fit_subset="runups"))
     assert meta["n_fit_rows"] % 15 == 0 and meta["n_fit_rows"] <= 50 and meta["n_condition_rows"] == len(ds)
 
 
@@ -120,3 +120,15 @@ def test_non_positive_definite_kernel_is_a_clear_error():
     K = -torch.eye(4, dtype=torch.float64)
     with pytest.raises(ValueError, match="not positive definite .*jitter 0.1"):
         _ExactNegMLL.apply(K, torch.ones(4, dtype=torch.float64), 0.1)
+
+
+def test_fit_subset_random_rows_spread_over_runups():
+    ds = synthetic(n_queries=12, speeds=15)
+    _, meta = train_gp(ds, replace(TINY, fit_points=50, max_iter=3))  # default: random rows
+    assert meta["n_fit_rows"] == 50 and meta["settings"]["fit_subset"] == "rows"
+    from offline_tools.gaussian_process import _fit_rows
+
+    rows = _fit_rows(ds, 50, TINY)
+    assert len(np.unique(ds.query[rows])) > 50 // 15 + 1  # more parameter sets than whole run-ups give
+    with pytest.raises(ValueError, match="fit_subset must be one of rows, runups"):
+        GPSettings(fit_subset="queries")
