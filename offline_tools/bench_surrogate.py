@@ -77,6 +77,7 @@ def measure_gp(
         f"{prefix}_peak_rss_gib": mem.peak_gib,
         f"{prefix}_peak_increase_gib": mem.increase_gib,
         f"{prefix}_fit_rows": best.meta["n_fit_rows"],
+        f"{prefix}_fit_subset": best.meta["settings"]["fit_subset"],
         f"{prefix}_condition_rows": best.meta["n_condition_rows"],
         f"{prefix}_memory_estimate_gib": best.meta["memory_estimate"]["needed_gib"],
         f"{prefix}_jitters": tried,
