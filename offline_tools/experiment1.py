@@ -111,6 +111,12 @@ def run_experiment(
                     gp_refused = str(err)
                     say(f"{name}: GP refused by the memory guard: {err}")
                     rec = {"refused": gp_refused}
+                if r == 0 and kind in models:  # saved before its record, so a resumed run can redraw the figure
+                    where = _model_dir(out, kind, ctx[kind])
+                    if kind == "de":
+                        save_ensemble(models[kind], where, models[kind].metadata)
+                    else:
+                        save_gp(models[kind], where)
                 rec = {"train_set": name, "n_train": len(train), "repeat": r, "kind": kind, "context": ctx[kind], **rec}
                 append_record(results, rec)
                 if rec.get("refused"):
@@ -119,12 +125,6 @@ def run_experiment(
                 per[kind].append(rec)
                 q = rec[f"{kind}_rmse_q1_um"], rec[f"{kind}_rmse_q2_um"]
                 say(f"{name} repeat {r}: {kind.upper()} {q[0]:.4f}/{q[1]:.4f} um")
-                if r == 0:  # for the figure, should a later run resume past repeat 0
-                    where = _model_dir(out, kind, ctx[kind])
-                    if kind == "de":
-                        save_ensemble(models[kind], where, models[kind].metadata)
-                    else:
-                        save_gp(models[kind], where)
             if fig_models is None and r == 0 and len(per["gp"]) == 1:
                 fig_models = (*_repeat0_models(models, out, ctx), name)
         for kind in ("de", "gp"):
