@@ -82,7 +82,7 @@ def run_experiment(
     results = out / "results.jsonl"
     say = log or (lambda m: None)
     stored = read_records(results)
-    rows, fig_models, ran, skipped = [], None, 0, 0
+    rows, fig_set, ran, skipped = [], None, 0, 0
     for name, train in trains.items():
         ctx = {k: _context(name, train, test, k, st, jitters) for k, st in (("de", de), ("gp", gp))}
         # a refusal is not reused: the guard is asked again, the memory may have changed
@@ -111,7 +111,7 @@ def run_experiment(
                     gp_refused = str(err)
                     say(f"{name}: GP refused by the memory guard: {err}")
                     rec = {"refused": gp_refused}
-                if r == 0 and kind in models:  # saved before its record, so a resumed run can redraw the figure
+                if r == 0 and kind in models:  # for the figure; saved before its record, so a resume finds it
                     where = _model_dir(out, kind, ctx[kind])
                     if kind == "de":
                         save_ensemble(models[kind], where, models[kind].metadata)
@@ -125,16 +125,19 @@ def run_experiment(
                 per[kind].append(rec)
                 q = rec[f"{kind}_rmse_q1_um"], rec[f"{kind}_rmse_q2_um"]
                 say(f"{name} repeat {r}: {kind.upper()} {q[0]:.4f}/{q[1]:.4f} um")
-            if fig_models is None and r == 0 and len(per["gp"]) == 1:
-                fig_models = (*_repeat0_models(models, out, ctx), name)
+            if fig_set is None and r == 0 and len(per["gp"]) == 1:
+                fig_set = (name, ctx)  # drawn at the end from models/: nothing n x n is held meanwhile
         for kind in ("de", "gp"):
             rows.append(_aggregate(name, len(train), kind, per[kind], gp_refused if kind == "gp" else None))
     table = write_table(rows, out / "table.md")
     fig = None
-    if fig_models is not None and None not in fig_models:
-        fig = plot_query(*fig_models, test, out / "fig_q1.png")
-    elif fig_models is not None:
-        say(f"figure not drawn: repeat 0's models of this run are not in {out / 'models'}")
+    if fig_set is not None:
+        name, ctx = fig_set
+        de_model, gp_model = _repeat0_models(out, ctx)
+        if de_model is not None and gp_model is not None:
+            fig = plot_query(de_model, gp_model, name, test, out / "fig_q1.png")
+        else:
+            say(f"figure not drawn: repeat 0's models of {name} are not in {out / 'models'}")
     (out / "table.json").write_text(json.dumps(rows, indent=2))
     return {
         "rows": rows,
@@ -146,15 +149,12 @@ def run_experiment(
     }
 
 
-def _repeat0_models(models: dict, out: Path, ctx: dict) -> tuple:
-    """Repeat 0's (DE, GP) of a set: the ones just trained, else the saved ones (None if absent)."""
+def _repeat0_models(out: Path, ctx: dict) -> tuple:
+    """Repeat 0's saved (DE, GP) of a set, None for one that is not there."""
     found = []
     for kind, load, marker in (("de", load_ensemble, "model.json"), ("gp", load_gp, "gp.json")):
         d = _model_dir(out, kind, ctx[kind])
-        if kind in models:
-            found.append(models[kind])
-        else:
-            found.append(load(d) if (d / marker).exists() else None)
+        found.append(load(d) if (d / marker).exists() else None)
     return tuple(found)
 
 
@@ -181,7 +181,8 @@ def write_table(rows: list[dict], path: Path) -> Path:
             if fmt == "ms":
                 v, sd, fmt = v * 1e3, (sd * 1e3 if sd is not None else None), "{:.3g}"
             cells.append(fmt.format(v) + (f" +- {fmt.format(sd)}" if sd is not None else ""))
-        label = r["kind"].upper() + (" (refused: memory guard)" if r["refused"] else "")
+        refused = " (refused: memory guard)" if r["repeats"] == 0 else " (later repeats refused: memory guard)"
+        label = r["kind"].upper() + (refused if r["refused"] else "")
         lines.append(f"| {r['train_set']} | {label} | {r['repeats']} | " + " | ".join(cells) + " |")
     path.write_text("\n".join(lines) + "\n")
     return path

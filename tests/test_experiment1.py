@@ -59,3 +59,13 @@ def test_experiment_resumes_and_keeps_other_settings_records(tmp_path):
     other = _tiny(tmp_path, jitters=(0.5,))
     assert other["skipped"] == 4 and other["ran"] == 1  # same DE settings: only the GP reruns
     assert len(results.read_text().splitlines()) == n_before + 2  # its GP and the refusal, appended
+
+
+def test_table_says_when_only_later_repeats_were_refused(tmp_path):
+    from offline_tools.experiment1 import _aggregate, write_table
+
+    rec = {"gp_rmse_q1_um": 0.2, "gp_rmse_q2_um": 0.3}
+    rows = [_aggregate("train_b", 20, "gp", [rec], "no memory"), _aggregate("train_c", 30, "gp", [], "no memory")]
+    table = write_table(rows, tmp_path / "t.md").read_text()
+    assert "| train_b | GP (later repeats refused: memory guard) | 1 | 0.2000 | 0.3000 |" in table
+    assert "| train_c | GP (refused: memory guard) | 0 | - |" in table
