@@ -127,17 +127,22 @@ def run_experiment(
                 say(f"{name} repeat {r}: {kind.upper()} {q[0]:.4f}/{q[1]:.4f} um")
             if fig_set is None and r == 0 and len(per["gp"]) == 1:
                 fig_set = (name, ctx)  # drawn at the end from models/: nothing n x n is held meanwhile
+        models = {}  # the last repeat's models: released before the next set and the figure's reload
         for kind in ("de", "gp"):
             rows.append(_aggregate(name, len(train), kind, per[kind], gp_refused if kind == "gp" else None))
     table = write_table(rows, out / "table.md")
     fig = None
     if fig_set is not None:
         name, ctx = fig_set
-        de_model, gp_model = _repeat0_models(out, ctx)
+        try:
+            de_model, gp_model = _repeat0_models(out, ctx)
+        except InsufficientMemoryError as err:  # reloading the GP refactorises it; the tables are written already
+            de_model = gp_model = None
+            say(f"figure not drawn: {err}")
         if de_model is not None and gp_model is not None:
             fig = plot_query(de_model, gp_model, name, test, out / "fig_q1.png")
         else:
-            say(f"figure not drawn: repeat 0's models of {name} are not in {out / 'models'}")
+            say(f"figure not drawn: repeat 0's models of {name} are not in {out / 'models'} or do not fit in memory")
     (out / "table.json").write_text(json.dumps(rows, indent=2))
     return {
         "rows": rows,
