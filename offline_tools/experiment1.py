@@ -94,7 +94,6 @@ def run_experiment(
         per = {"de": [], "gp": []}
         gp_refused = None
         for r in range(repeats):
-            models = {}
             for kind in ("de", "gp"):
                 if kind == "gp" and (gp_refused is not None or r >= gp_repeats):
                     continue
@@ -103,20 +102,11 @@ def run_experiment(
                     skipped += 1
                     continue
                 try:
-                    if kind == "de":
-                        models[kind], rec = measure_de(train, test, replace(de, seed=de.seed + r), "de")
-                    else:
-                        models[kind], rec = measure_gp(train, test, replace(gp, seed=gp.seed + r), jitters, log=say)
+                    rec = _train_one(kind, train, test, de, gp, jitters, r, _model_dir(out, kind, ctx[kind]), say)
                 except InsufficientMemoryError as err:  # only the GP is guarded
                     gp_refused = str(err)
                     say(f"{name}: GP refused by the memory guard: {err}")
                     rec = {"refused": gp_refused}
-                if r == 0 and kind in models:  # for the figure; saved before its record, so a resume finds it
-                    where = _model_dir(out, kind, ctx[kind])
-                    if kind == "de":
-                        save_ensemble(models[kind], where, models[kind].metadata)
-                    else:
-                        save_gp(models[kind], where)
                 rec = {"train_set": name, "n_train": len(train), "repeat": r, "kind": kind, "context": ctx[kind], **rec}
                 append_record(results, rec)
                 if rec.get("refused"):
@@ -127,7 +117,6 @@ def run_experiment(
                 say(f"{name} repeat {r}: {kind.upper()} {q[0]:.4f}/{q[1]:.4f} um")
             if fig_set is None and r == 0 and len(per["gp"]) == 1:
                 fig_set = (name, ctx)  # drawn at the end from models/: nothing n x n is held meanwhile
-        models = {}  # the last repeat's models: released before the next set and the figure's reload
         for kind in ("de", "gp"):
             rows.append(_aggregate(name, len(train), kind, per[kind], gp_refused if kind == "gp" else None))
     table = write_table(rows, out / "table.md")
@@ -137,12 +126,12 @@ def run_experiment(
         try:
             de_model, gp_model = _repeat0_models(out, ctx)
         except InsufficientMemoryError as err:  # reloading the GP refactorises it; the tables are written already
-            de_model = gp_model = None
             say(f"figure not drawn: {err}")
-        if de_model is not None and gp_model is not None:
-            fig = plot_query(de_model, gp_model, name, test, out / "fig_q1.png")
         else:
-            say(f"figure not drawn: repeat 0's models of {name} are not in {out / 'models'} or do not fit in memory")
+            if de_model is not None and gp_model is not None:
+                fig = plot_query(de_model, gp_model, name, test, out / "fig_q1.png")
+            else:
+                say(f"figure not drawn: repeat 0's models of {name} are not in {out / 'models'}")
     (out / "table.json").write_text(json.dumps(rows, indent=2))
     return {
         "rows": rows,
@@ -152,6 +141,23 @@ def run_experiment(
         "ran": ran,
         "skipped": skipped,
     }
+
+
+def _train_one(kind: str, train, test, de: TrainSettings, gp: GPSettings, jitters, r: int, where: Path, say) -> dict:
+    """Train and measure repeat r's DE or GP; repeat 0's model is saved in `where` for the figure.
+
+    The model is saved before its record is appended, so a resume always finds it; it is not
+    returned, so no n x n GP outlives its own measurement.
+    """
+    if kind == "de":
+        model, rec = measure_de(train, test, replace(de, seed=de.seed + r), "de")
+        if r == 0:
+            save_ensemble(model, where, model.metadata)
+    else:
+        model, rec = measure_gp(train, test, replace(gp, seed=gp.seed + r), jitters, log=say)
+        if r == 0:
+            save_gp(model, where)
+    return rec
 
 
 def _repeat0_models(out: Path, ctx: dict) -> tuple:

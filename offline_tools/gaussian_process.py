@@ -68,14 +68,21 @@ class GPSettings:
         return asdict(self)
 
 
-def _exact_gp_class():
+def _kernel(n_inputs: int):
+    """ScaleKernel(RBF with one length scale per input), GPyTorch's default initialisation."""
     import gpytorch  # lazy: gpytorch takes a while to import
+
+    return gpytorch.kernels.ScaleKernel(gpytorch.kernels.RBFKernel(ard_num_dims=n_inputs))
+
+
+def _exact_gp_class():
+    import gpytorch
 
     class ExactGP(gpytorch.models.ExactGP):
         def __init__(self, x, y, likelihood):
             super().__init__(x, y, likelihood)
             self.mean_module = gpytorch.means.ZeroMean()
-            self.covar_module = gpytorch.kernels.ScaleKernel(gpytorch.kernels.RBFKernel(ard_num_dims=x.shape[1]))
+            self.covar_module = _kernel(x.shape[1])
 
         def forward(self, x):
             return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
@@ -125,10 +132,7 @@ def fit_hyperparameters(x: torch.Tensor, y: torch.Tensor, s: GPSettings) -> tupl
     GPyTorch's ScaleKernel(RBF) and its positivity constraints give K(theta); the MLL and its
     gradient in K are `_ExactNegMLL` (exact Cholesky, never CG/Lanczos).
     """
-    import gpytorch
-
-    model = _exact_gp_class()(x, y, gpytorch.likelihoods.GaussianLikelihood()).to(x.dtype)
-    kernel = model.covar_module
+    kernel = _kernel(x.shape[1]).to(x.dtype)
     opt = torch.optim.Adam(list(kernel.parameters()), lr=s.lr)
     stop = EarlyStopping(1, s.patience, s.min_delta)
     best = None
@@ -199,7 +203,7 @@ def _fit_rows(train: Dataset, n_fit: int, s: GPSettings) -> np.ndarray:
     """The rows the hyperparameters are fitted on, sorted.
 
     "rows": n_fit random rows, which spread over (almost) every run-up's parameter set; "runups":
-    whole run-ups, n_fit // 50 parameter sets only. Measured on the compressor's 10k set (jitter
+    whole run-ups, so only n_fit / (speeds per run-up) parameter sets. Measured on the compressor's 10k set (jitter
     0.1, 1000 rows): test RMSE q1 / q2 0.56 / 0.59 um from random rows vs 0.93 / 0.52 um from
     whole run-ups (docs/surrogates.md), so random rows are the default.
     """
