@@ -5,7 +5,7 @@ bundle's schema is written in -- type, const, enum, required, properties,
 additionalProperties (boolean), items, minItems, maxItems, minLength, maxLength, minimum,
 exclusiveMinimum -- and refuses a schema that uses any other keyword, so it can never pass
 silently what it does not check. The offline side validates the same files with `jsonschema`
-as well (tests/test_bundle.py checks that both agree).
+as well (tests/bundle/test_bundle.py checks that both agree).
 """
 
 from __future__ import annotations

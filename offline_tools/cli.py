@@ -1,267 +1,46 @@
-"""`offline-tools`: the workstation side, one subcommand per stage.
+"""`offline-tools`: the workstation side. This module only assembles the stages' commands.
 
-offline-tools model      describe a rotor model file; --report writes its docs and figures
-offline-tools dataset    build the train / test / correction datasets
-offline-tools bench simulator   ROSS vs our exact solver (JSON on the last stdout line)
-offline-tools train-de   train a deep-ensemble surrogate (saved as state dict + JSON)
-offline-tools train-gp   train the exact-GP baseline (memory-guarded)
-offline-tools tune       the deep ensemble's resumable hyperparameter grid
-offline-tools experiment1        DE vs GP on the 10k/20k/50k training sets (table + figure; resumable)
-offline-tools bench surrogate   DE vs GP on the 10k training set (JSON on the last stdout line)
-offline-tools uq         validate and correct the surrogate variance (ENCE, ZVE, BVS)
-offline-tools calibrate  DRAM calibration of the clearances from a run-up
-offline-tools bench uq | dram   raw vs BVS metrics; our DRAM vs pymcmcstat (JSON on the last stdout line)
+Each stage package has one ``commands.py`` that registers its sub-commands and its benchmarks;
+they are listed here in the order of the method:
+
+physics       model, dataset, bench simulator
+surrogates    train-de, train-gp, tune, experiment1, bench surrogate
+uncertainty   uq, bench uq
+calibration   calibrate, calibration-report, bench dram
+bundle        bench bundle (export-bundle is its own console script)
+
+Every benchmark prints one JSON object as its last stdout line; progress and logs go to stderr.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-import time
-from pathlib import Path
 
-from . import cli_stage2
-from .gp_memory import InsufficientMemoryError
-from .rotor_model import ModelFileError, load_model
+from .bundle import commands as bundle_commands
+from .calibration import commands as calibration_commands
+from .physics import commands as physics_commands
+from .physics.rotor_model import ModelFileError
+from .surrogates import commands as surrogates_commands
+from .surrogates.gp_memory import InsufficientMemoryError
+from .uncertainty import commands as uncertainty_commands
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "build_parser", "STAGES"]
 
-
-def _progress(total: int, desc: str, unit: str):
-    """A tqdm bar on stderr (stdout stays clean for JSON), returned with its update callable."""
-    from tqdm import tqdm
-
-    bar = tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True, mininterval=0.5)
-    return bar, bar.update
+# in the order of the method; each stage's module adds its commands and benchmarks
+STAGES = (physics_commands, surrogates_commands, uncertainty_commands, calibration_commands, bundle_commands)
 
 
-def _cmd_model(args: argparse.Namespace) -> int:
-    from . import model_report
-
-    spec = load_model(args.model)
-    summary = model_report.summary(spec)
-    if args.report:
-        summary = model_report.write_report(spec, Path(args.report), log=lambda m: print(m, file=sys.stderr))
-    print(json.dumps(summary, indent=None if args.json else 2))
-    return 0
-
-
-def _cmd_dataset(args: argparse.Namespace) -> int:
-    from .critical_speeds import peak_response_speeds
-    from .dataset import STANDARD_SETS, build_dataset, save_dataset
-    from .design_of_experiments import DesignSettings
-    from .solver import ImbalanceSolver
-
-    spec = load_model(args.model)
-    wanted = args.sets.split(",") if args.sets else list(STANDARD_SETS)
-    sizes = {}
-    for name in wanted:
-        if name not in STANDARD_SETS:
-            raise SystemExit(f"offline-tools dataset: unknown set {name!r}; choose from {', '.join(STANDARD_SETS)}")
-        n, key = STANDARD_SETS[name]
-        sizes[name] = (args.points or n, key)
-    settings = DesignSettings(speeds_per_query=args.speeds_per_query)
-    out = Path(args.out or f"data/{spec.name}")
-    solver = ImbalanceSolver(spec)
-    criticals = peak_response_speeds(solver)
-    report = {"model": spec.name, "critical_speeds_rad_s": criticals.tolist(), "sets": {}}
-    for name, (n, key) in sizes.items():
-        bar, update = _progress(n, name, "pt")
-        t0 = time.perf_counter()
-        ds = build_dataset(spec, solver, n, args.seed, key, settings, name=name, criticals=criticals, progress=update)
-        path = save_dataset(ds, out / f"{name}.npz")
-        bar.close()
-        report["sets"][name] = {
-            "path": str(path),
-            "points": len(ds),
-            "simulate_s": ds.meta["wall_time_s"],
-            "total_s": time.perf_counter() - t0,
-        }
-    print(json.dumps(report))
-    return 0
-
-
-def _log(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)
-
-
-def _ints(text: str) -> tuple[int, ...]:
-    try:
-        return tuple(int(v) for v in text.split(","))
-    except ValueError as err:
-        raise ValueError(f"expected comma-separated integers, got {text!r}") from err
-
-
-def _data_dir(args: argparse.Namespace) -> Path:
-    return Path(args.data) if args.data else Path("data") / load_model(args.model).name
-
-
-def _load(args: argparse.Namespace, which: str):
-    from .dataset import load_dataset
-
-    given = getattr(args, which, None)
-    return load_dataset(Path(given) if given else _data_dir(args) / f"{which}_10k.npz")
-
-
-def _de_settings(args: argparse.Namespace, **over):
-    from .deep_ensemble_training import TrainSettings
-
-    return TrainSettings(
-        n_members=args.members,
-        hidden=(args.width,) * args.layers,
-        batch_size=args.batch or 256,
-        max_epochs=args.max_epochs,
-        patience=args.patience,
-        min_delta=args.min_delta,
-        linear_in_magnitude=getattr(args, "linear_in_magnitude", False),
-        seed=args.seed,
-        mode=getattr(args, "mode", "batched"),
-        **over,
-    )
-
-
-def _gp_settings(args: argparse.Namespace, **over):
-    from .gaussian_process import GPSettings
-
-    limit = None if args.memory_limit_gib is None else int(args.memory_limit_gib * 2**30)
-    return GPSettings(
-        fit_points=args.gp_fit_points or None,
-        fit_subset=args.gp_fit_subset,
-        max_iter=args.gp_max_iter,
-        seed=args.seed,
-        memory_limit_bytes=limit,
-        **over,
-    )
-
-
-def _cmd_train_de(args: argparse.Namespace) -> int:
-    import torch
-
-    from .deep_ensemble import save_ensemble
-    from .deep_ensemble_training import train_ensemble
-    from .surrogate_eval import accuracy
-
-    torch.set_num_threads(args.threads)
-    train = _load(args, "train")
-    bar, _ = _progress(args.max_epochs, "DE epochs", "epoch")
-
-    def progress(epoch: int, active: int) -> None:
-        bar.n = epoch
-        bar.set_postfix(training=active, refresh=False)
-        bar.refresh()
-
-    model, rep = train_ensemble(train, _de_settings(args), progress=progress)
-    bar.close()
-    result = {"architecture": model.architecture(), **{k: rep[k] for k in ("train_s", "best_epoch")}}
-    if args.test:
-        test = _load(args, "test")
-        acc = accuracy(model.predict(test.X)[0], test, "test")
-        model.metadata["test"] = {"dataset": test.meta.get("name"), **acc}
-        result.update(acc)
-    out = save_ensemble(model, args.out, model.metadata)
-    print(json.dumps({"out": str(out), **result}))
-    return 0
-
-
-def _cmd_train_gp(args: argparse.Namespace) -> int:
-    import torch
-
-    from .gaussian_process import save_gp, train_gp
-    from .surrogate_eval import accuracy
-
-    torch.set_num_threads(args.threads)
-    train = _load(args, "train")
-    bar, update = _progress(train.Y.shape[1], "GP outputs", "output")
-    gp, meta = train_gp(train, _gp_settings(args, jitter=args.jitter), progress=update)
-    bar.close()
-    out = save_gp(gp, args.out)
-    result = {"out": str(out), "jitter": args.jitter, **{k: meta[k] for k in ("train_s", "n_fit_rows", "fits")}}
-    if args.test:
-        test = _load(args, "test")
-        result.update(accuracy(gp.predict(test.X, var=False)[0], test, "test"))
-    print(json.dumps(result))
-    return 0
-
-
-def _cmd_tune(args: argparse.Namespace) -> int:
-    import torch
-
-    from .hyperparameter_search import Grid, run_search
-
-    torch.set_num_threads(args.threads)
-    from .deep_ensemble_training import TrainSettings
-
-    grid = Grid(_ints(args.layers), _ints(args.widths), _ints(args.batches), _ints(args.members_grid))
-    base = TrainSettings(
-        max_epochs=args.max_epochs, patience=args.patience, min_delta=args.min_delta, seed=args.seed
-    )  # architecture comes from the grid
-    summary = run_search(_load(args, "train"), _load(args, "test"), args.results, grid, base, log=_log)
-    print(json.dumps(summary))
-    return 0
-
-
-def _cmd_experiment1(args: argparse.Namespace) -> int:
-    import torch
-
-    from .dataset import load_dataset
-    from .experiment1 import run_experiment
-
-    torch.set_num_threads(args.threads)
-    d = _data_dir(args)
-    trains = {f"train_{s}": load_dataset(d / f"train_{s}.npz") for s in args.sizes.split(",")}
-    test = load_dataset(d / "test_10k.npz")
-    jitters = tuple(float(j) for j in args.jitters.split(","))
-    de, gp = _de_settings(args), _gp_settings(args)
-    res = run_experiment(trains, test, args.out, de, gp, args.repeats, jitters, args.gp_repeats, _log)
-    print(json.dumps(res))
-    return 0
+def _benchmarks() -> dict:
+    """Benchmark name -> (help, the stage module that runs it)."""
+    return {name: (text, stage) for stage in STAGES for name, text in stage.BENCHMARKS.items()}
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    if args.what == "surrogate":
-        import torch
-
-        from .bench_surrogate import run_benchmark
-
-        torch.set_num_threads(args.threads)
-        jitters = tuple(float(j) for j in args.jitters.split(","))
-        result = run_benchmark(
-            _load(args, "train"),
-            _load(args, "test"),
-            _de_settings(args),
-            _gp_settings(args),
-            jitters,
-            speedup_epochs=args.speedup_epochs,
-            linear=not args.no_linear,
-            log=_log,
-        )
-        print(json.dumps(result))
-        return 0
-    if args.what == "simulator":
-        from .bench_simulator import run_benchmark
-
-        spec = load_model(args.model)
-        bar, update = _progress(args.cases, "ROSS reference", "query")
-        result = run_benchmark(
-            spec, n_cases=args.cases, n_speeds=args.speeds, batch=args.batch or 10_000, progress=update
-        )
-        bar.close()
-        print(json.dumps(result))
-        return 0
-    if args.what == "uq":
-        from .cli_stage2 import bench_uq
-
-        return bench_uq(args)
-    if args.what == "dram":
-        from .cli_stage2 import bench_dram
-
-        return bench_dram(args)
-    if args.what == "bundle":
-        from .cli_stage2 import bench_bundle
-
-        return bench_bundle(args)
-    raise SystemExit(f"offline-tools bench: unknown benchmark {args.what!r}")
+    benches = _benchmarks()
+    if args.what not in benches:
+        raise SystemExit(f"offline-tools bench: unknown benchmark {args.what!r}")
+    return benches[args.what][1].run_bench(args)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -269,137 +48,26 @@ def build_parser() -> argparse.ArgumentParser:
         prog="offline-tools", description="Offline tools: model, datasets, surrogates, calibration."
     )
     sub = p.add_subparsers(dest="command", required=True)
+    for stage in STAGES:
+        stage.add_commands(sub)
 
-    def model_arg(sp):
-        sp.add_argument(
-            "--model", default=None, help="rotor model file (TOML); default: the embedded six-stage compressor"
-        )
-
-    m = sub.add_parser("model", help="describe a rotor model; --report DIR writes docs and figures")
-    model_arg(m)
-    m.add_argument("--report", metavar="DIR", help="write model.md, Bode and Campbell figures into DIR (runs ROSS)")
-    m.add_argument("--json", action="store_true", help="print the summary as one JSON line")
-    m.set_defaults(func=_cmd_model)
-
-    d = sub.add_parser("dataset", help="build train (10k/20k/50k), test (10k) and correction (10k) datasets")
-    model_arg(d)
-    d.add_argument("--out", help="output directory (default data/<model name>)")
-    d.add_argument("--sets", help="comma-separated subset of train_10k,train_20k,train_50k,test_10k,correction_10k")
-    d.add_argument("--seed", type=int, default=20260101, help="base seed; each set derives an independent stream")
-    d.add_argument("--points", type=int, default=None, help="override the number of points of every set (smoke runs)")
-    d.add_argument("--speeds-per-query", type=int, default=50, help="speeds per run-up query (default 50)")
-    d.set_defaults(func=_cmd_dataset)
-
+    benches = _benchmarks()
     b = sub.add_parser("bench", help="benchmarks; each prints one JSON object as its last stdout line")
     b.add_argument(
         "what",
-        choices=["simulator", "surrogate", "uq", "dram", "bundle"],
-        help="simulator: ROSS vs our exact solver; surrogate: DE vs GP; uq: raw vs BVS variance; "
-        "dram: our DRAM vs pymcmcstat; bundle: candidate ensembles for the default bundle",
+        choices=list(benches),
+        help="; ".join(f"{name}: {text}" for name, (text, _) in benches.items()),
     )
-    model_arg(b)
-    b.add_argument("--cases", type=int, default=20, help="simulator: random cases cross-checked against ROSS")
-    b.add_argument("--speeds", type=int, default=50, help="simulator: speeds per query (default 50)")
+    # options more than one stage's benchmark reads live on the one shared parser
+    physics_commands.model_arg(b)
     b.add_argument(
         "--batch", type=int, default=None, help="simulator: queries in the batched timing (10000); surrogate: DE batch"
     )
-    surrogate_args(b, members=5, width=128, layers=3, batch=False)
-    gp_args(b, gp_fit_points=1000)
-    b.add_argument("--speedup-epochs", type=int, default=5, help="surrogate: epochs of the batched/sequential timing")
-    b.add_argument("--no-linear", action="store_true", help="surrogate: skip the linear-in-magnitude DE")
-    cli_stage2.add_bench_args(b)
+    b.add_argument("--de", help="uq, dram: trained deep-ensemble directory")
+    for stage in STAGES:
+        stage.add_bench_args(b)
     b.set_defaults(func=_cmd_bench)
-    cli_stage2.add_parsers(sub, model_arg)
-
-    t = sub.add_parser("train-de", help="train a deep ensemble; writes model.pt + model.json")
-    surrogate_args(t)
-    t.add_argument("--out", default="runs/de", help="output directory (default runs/de)")
-    t.add_argument("--linear-in-magnitude", action="store_true", help="predict g(other inputs) x magnitude")
-    t.add_argument("--mode", choices=["batched", "sequential"], default="batched", help="train members at once or not")
-    t.set_defaults(func=_cmd_train_de)
-
-    g = sub.add_parser("train-gp", help="train the exact GP baseline; writes gp.pt + gp.json")
-    data_args(g)
-    gp_args(g, tuned=False)
-    g.add_argument("--jitter", type=float, default=0.1, help="noise variance on normalised outputs (default 0.1)")
-    g.add_argument("--out", default="runs/gp", help="output directory (default runs/gp)")
-    g.set_defaults(func=_cmd_train_gp)
-
-    u = sub.add_parser("tune", help="DE hyperparameter grid (resumable; results as JSON lines + Markdown table)")
-    surrogate_args(u, arch=False)
-    u.add_argument("--layers", default="2,3,4,5", help="hidden layer counts (default 2,3,4,5)")
-    u.add_argument("--widths", default="256,512,1024", help="widths (default 256,512,1024)")
-    u.add_argument("--batches", default="256,512,1024", help="batch sizes (default 256,512,1024)")
-    u.add_argument("--members-grid", default="5,10,25,50", help="ensemble sizes of stage 2 (default 5,10,25,50)")
-    u.add_argument("--results", default="runs/tune/results.jsonl", help="results file; a rerun resumes it")
-    u.set_defaults(func=_cmd_tune)
-
-    e = sub.add_parser(
-        "experiment1", help="DE vs GP on the 10k/20k/50k training sets: table + figure (a rerun into --out resumes)"
-    )
-    surrogate_args(e)
-    gp_args(e, gp_fit_points=1000)
-    e.add_argument("--sizes", default="10k,20k,50k", help="training sets (default 10k,20k,50k)")
-    e.add_argument("--repeats", type=int, default=5, help="independent trainings per set (default 5)")
-    e.add_argument("--gp-repeats", type=int, default=None, help="GP trainings per set (default: --repeats)")
-    e.add_argument(
-        "--out",
-        default="runs/experiment1",
-        help="output directory (default runs/experiment1); trainings recorded there with the same settings are skipped",
-    )
-    e.set_defaults(func=_cmd_experiment1)
     return p
-
-
-def data_args(sp) -> None:
-    """Dataset, seed and thread options of the surrogate commands."""
-    if not any(a.dest == "model" for a in sp._actions):
-        sp.add_argument("--model", default=None, help="rotor model file (TOML); default: the six-stage compressor")
-    sp.add_argument("--data", help="dataset directory (default data/<model name>)")
-    sp.add_argument("--train", help="training set file (default <data>/train_10k.npz)")
-    sp.add_argument("--test", help="test set file (default <data>/test_10k.npz; train-*: only if given)")
-    sp.add_argument("--seed", type=int, default=0, help="seed of initialisation, shuffles and splits (default 0)")
-    # one thread: on this 2-core shared machine two OpenMP threads ran 10-60x slower (spin waits)
-    sp.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
-
-
-def surrogate_args(sp, members=10, width=256, layers=3, max_epochs=1000, batch=True, arch=True) -> None:
-    """Deep-ensemble options (arch=False: only data and epoch limit, for the grid search)."""
-    data_args(sp)
-    if arch:
-        sp.add_argument("--members", type=int, default=members, help=f"ensemble members (default {members})")
-        sp.add_argument("--layers", type=int, default=layers, help=f"hidden layers (default {layers})")
-        sp.add_argument("--width", type=int, default=width, help=f"hidden width (default {width})")
-        if batch:
-            sp.add_argument("--batch", type=int, default=256, help="batch size (default 256)")
-    sp.add_argument("--max-epochs", type=int, default=max_epochs, help=f"epoch limit (default {max_epochs})")
-    sp.add_argument("--patience", type=int, default=10, help="early stopping: epochs without improvement (default 10)")
-    sp.add_argument(
-        "--min-delta",
-        type=float,
-        default=1e-4,
-        help="early stopping: least improvement of the normalised validation MSE that counts (default 1e-4)",
-    )
-
-
-def gp_args(sp, gp_fit_points=None, tuned: bool = True) -> None:
-    """Exact-GP options; `tuned`: the command tunes over --jitters (train-gp takes one --jitter)."""
-    sp.add_argument(
-        "--gp-fit-points",
-        type=int,
-        default=gp_fit_points,
-        help=f"fit GP hyperparameters on this many rows (0: all; default {gp_fit_points or 'all'})",
-    )
-    sp.add_argument(
-        "--gp-fit-subset",
-        choices=["rows", "runups"],
-        default="rows",
-        help="how the --gp-fit-points subset is drawn: random rows (default) or whole run-ups",
-    )
-    sp.add_argument("--gp-max-iter", type=int, default=1000, help="GP Adam iterations limit (default 1000)")
-    sp.add_argument("--memory-limit-gib", type=float, default=None, help="GP memory limit (default MemAvailable)")
-    if tuned:
-        sp.add_argument("--jitters", default="0.1,0.5,0.75", help="GP jitters tuned over (default 0.1,0.5,0.75)")
 
 
 def main(argv: list[str] | None = None) -> int:

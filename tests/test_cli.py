@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 
-from offline_tools.dataset import load_dataset
+from offline_tools.physics.dataset import load_dataset
 
 
 def _run(*args, check=False):

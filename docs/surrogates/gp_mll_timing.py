@@ -17,7 +17,7 @@ import time
 
 import torch
 
-from offline_tools.gaussian_process import _exact_gp_class, _ExactNegMLL
+from offline_tools.surrogates.gaussian_process import _exact_gp_class, _ExactNegMLL
 
 
 def _per_iteration(n: int, iterations: int, closed_form: bool) -> float:

@@ -1,0 +1,144 @@
+"""`offline-tools bench dram`: our DRAM against pymcmcstat's on one fixed posterior.
+
+The posterior: configuration (c) (sensor noise + BVS-corrected ensemble variance), the low
+noise level, the synthetic run-up of the calibration config. Both samplers get the same
+log-likelihood (the same ensemble weights and BVS factors; pymcmcstat's side evaluates them
+with numpy in its own virtual environment, because pymcmcstat needs numpy<2 and scipy<1.12),
+the same starting points, the same initial proposal covariance and the same chain lengths;
+both evaluate the ensemble on one CPU thread (onnxruntime here, numpy with one BLAS thread there)
+unless `--device` puts ours on a torch device (a GPU), which the result records.
+Reported: ESS per second (bulk ESS from arviz, the smallest over parameters, summed over
+chains' pooled draws, over the sampler's wall time), the largest difference of posterior
+means in posterior standard deviations, and our R-hat.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..physics.rotor_model import PARAMETER_NAMES
+from .diagnostics import diagnose
+from .experiment import (
+    INITIAL_PROPOSAL_VAR,
+    calibrate_once,
+    dispersed_starts,
+    synthetic_runup,
+    with_lengths,
+)
+from .likelihood import RunupLikelihood
+
+__all__ = ["ensure_reference_venv", "run_benchmark"]
+
+REFERENCE_REQUIREMENTS = ("numpy<2", "scipy<1.12", "pymcmcstat==1.9.1")
+
+
+def ensure_reference_venv(path: Path, log=print) -> Path:
+    """Create (or reuse) the virtual environment with pymcmcstat; returns its python."""
+    py = path / "bin" / "python"
+    probe = [str(py), "-c", "import pymcmcstat, numpy; assert numpy.__version__ < '2'"]
+    if py.exists() and subprocess.run(probe, capture_output=True).returncode == 0:
+        return py
+    log(f"creating the pymcmcstat environment in {path} ({', '.join(REFERENCE_REQUIREMENTS)})")
+    subprocess.run([sys.executable, "-m", "venv", str(path)], check=True)
+    subprocess.run([str(py), "-m", "pip", "install", "-q", *REFERENCE_REQUIREMENTS], check=True)
+    subprocess.run(probe, check=True)
+    return py
+
+
+def _problem_npz(path: Path, model, bvs, like: RunupLikelihood, starts_u, cov_u, n_burn, n_keep) -> None:
+    to = lambda t: t.detach().cpu().numpy()  # noqa: E731
+    pri = like.priors
+    width = pri.high - pri.low
+    arrays = {
+        "n_layers": np.array(len(model.weights)),
+        "x_mean": to(model.x_mean),
+        "x_std": to(model.x_std),
+        "y_mean": to(model.y_mean),
+        "y_std": to(model.y_std),
+        "linear": np.array(model.linear_in_magnitude),
+        "speeds": like.speeds,
+        "y_obs": like.y,
+        "noise_um": np.array(np.sqrt(like.noise2)),
+        "low": pri.low,
+        "high": pri.high,
+        "starts": pri.from_unit(starts_u),
+        "cov0": cov_u * np.outer(width, width),
+        "n_burn": np.array(n_burn),
+        "n_keep": np.array(n_keep),
+    }
+    for i, (W, b) in enumerate(zip(model.weights, model.biases, strict=True)):
+        arrays[f"W{i}"], arrays[f"b{i}"] = to(W), to(b)
+    for j, cal in enumerate(bvs):
+        arrays[f"bvs_max{j}"], arrays[f"bvs_fac{j}"] = cal.bin_max_var, cal.factors
+    np.savez(path, **arrays)
+
+
+def run_benchmark(
+    spec, solver, predict, model, bvs, cfg, ref_venv: Path, n_burn=20_000, n_keep=20_000, log=print, device="onnx"
+) -> dict:
+    """Run both samplers and compare (see module docstring)."""
+    cfg = with_lengths(cfg, n_burn, n_keep)
+    noise = min(cfg.noise_levels_um)
+    y = synthetic_runup(solver, cfg.truth, cfg.speeds, noise, np.random.default_rng(cfg.seed))
+    like = RunupLikelihood(predict, cfg.speeds, y, noise, cfg.priors, "bvs", bvs)
+    rng = np.random.default_rng(cfg.seed + 1)
+    starts = dispersed_starts(like, cfg.chains, rng, cfg.start_candidates)  # both samplers start here
+
+    t0 = time.perf_counter()
+    ours = calibrate_once(like, cfg, rng, x0=starts)
+    ours_wall = time.perf_counter() - t0
+    ours_theta = cfg.priors.from_unit(ours.samples)
+    conv = diagnose(ours_theta, PARAMETER_NAMES, ess_min=100)
+
+    py = ensure_reference_venv(ref_venv, log)
+    script = Path(__file__).with_name("pymcmcstat_reference.py")
+    with tempfile.TemporaryDirectory() as tmp:
+        prob, res = Path(tmp) / "problem.npz", Path(tmp) / "result.npz"
+        cov_u = INITIAL_PROPOSAL_VAR * np.eye(len(PARAMETER_NAMES))
+        _problem_npz(prob, model, bvs, like, starts, cov_u, n_burn, n_keep)
+        t0 = time.perf_counter()
+        # one BLAS thread, as our side: multithreaded OpenBLAS on small matmuls was 10-100x slower here
+        one = {k: "1" for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+        subprocess.run([str(py), str(script), str(prob), str(res)], check=True, env={**os.environ, **one})
+        ref_total = time.perf_counter() - t0
+        r = np.load(res)
+        ref_theta, ref_walls = r["chains"], r["walls"]
+    ref_conv = diagnose(ref_theta, PARAMETER_NAMES, ess_min=100)
+    ref_wall = float(ref_walls.sum())
+
+    ours_ess = float(np.min(conv.ess_bulk))
+    ref_ess = float(np.min(ref_conv.ess_bulk))
+    pooled_o = ours_theta.reshape(-1, 4)
+    pooled_r = ref_theta.reshape(-1, 4)
+    sd = 0.5 * (pooled_o.std(axis=0) + pooled_r.std(axis=0))
+    diff = np.abs(pooled_o.mean(axis=0) - pooled_r.mean(axis=0)) / sd
+    return {
+        "chains": cfg.chains,
+        "n_burn": n_burn,
+        "n_keep": n_keep,
+        "noise_um": noise,
+        "variance_mode": "bvs",
+        "ours_device": device,
+        "ours_wall_s": ours_wall,
+        "ref_wall_s": ref_wall,
+        "ref_process_s": ref_total,
+        "ours_ess_min": ours_ess,
+        "ref_ess_min": ref_ess,
+        "ours_ess_per_s": ours_ess / ours_wall,
+        "ref_ess_per_s": ref_ess / ref_wall,
+        "ess_per_s_ratio": (ours_ess / ours_wall) / (ref_ess / ref_wall),
+        "max_mean_diff_in_sd": float(diff.max()),
+        "mean_diff_in_sd": dict(zip(PARAMETER_NAMES, diff.tolist(), strict=True)),
+        "ours_rhat_max": float(conv.rhat.max()),
+        "ref_rhat_max": float(ref_conv.rhat.max()),
+        "ours_iterations_per_s": ours.iterations_per_s,
+        "ours_mean": pooled_o.mean(axis=0).tolist(),
+        "ref_mean": pooled_r.mean(axis=0).tolist(),
+    }
