@@ -18,8 +18,10 @@ Facts about ROSS 2.3 that shape this module:
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import os
+import sys
 import warnings
 from dataclasses import dataclass
 from functools import lru_cache
@@ -40,11 +42,37 @@ __all__ = [
 ]
 
 
+@contextlib.contextmanager
+def _quiet_fds():
+    """Send file descriptors 1 and 2 to /dev/null for the block.
+
+    ROSS imports ccp, whose CoolProp C library prints "ERROR: Could not load REFPROP ..." (and a
+    paragraph about it) straight to fd 1 when the optional, proprietary REFPROP library is absent.
+    That is harmless here (no fluid properties are used) and alarming to read, and a C-level write
+    cannot be caught by redirecting sys.stdout, hence the descriptor swap.
+    """
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 1)
+        os.dup2(null, 2)
+        yield
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, null):
+            os.close(fd)
+
+
 @lru_cache(maxsize=1)
 def import_ross():
-    """Import ROSS once, quietly (it warns that the optional REFPROP library is missing)."""
+    """Import ROSS once, quietly: no warnings, and not the REFPROP message its ccp dependency prints."""
     os.environ.setdefault("MPLBACKEND", "Agg")
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), _quiet_fds():
         warnings.simplefilter("ignore")
         import ross  # noqa: PLC0415 - deliberately lazy: ~8 s
 

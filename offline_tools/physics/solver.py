@@ -117,9 +117,9 @@ class ImbalanceSolver:
     def __init__(self, spec: RotorSpec, matrices=None):
         self.spec = spec
         if matrices is None:
-            from .ross_model import rotor_matrices  # ROSS only at build time
+            from .matrix_cache import solver_matrices  # stored beside the model file; else ROSS (slow)
 
-            matrices = rotor_matrices(spec)
+            matrices = solver_matrices(spec)
         nd = matrices.number_dof
         n_nodes = matrices.n_nodes
         lat = np.array([nd * k + d for k in range(n_nodes) for d in _LAT])
