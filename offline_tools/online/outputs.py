@@ -1,0 +1,361 @@
+"""Where the simulated node's frames go: a pty it creates, a serial device or URL, SLCAN on a pty, python-can, a file.
+
+``make_output(spec)`` parses the ``--out`` value:
+
+==========================  =================================================================
+``pty``                     a new pseudo-terminal pair; the slave's /dev/pts path is printed (and
+                            kept as the symlink ``--link``, repointed when the port is reopened)
+``slcan-pty``               the same, speaking SLCAN as a USB-CAN adapter does: it answers the
+                            reader's commands, sends bus traffic only between ``O`` and ``C``
+``serial:DEV_OR_URL``       pyserial ``serial_for_url``: /dev/ttyUSB0, socket://host:port, ...
+``can:INTERFACE:CHANNEL``   python-can (socketcan, virtual, udp_multicast, ...), classic CAN
+``replay:FILE``             the serial wire bytes (COBS frames, 0x00 delimiters), what
+                            ``edge-diag --replay`` reads
+==========================  =================================================================
+
+Serial-type outputs take wire bytes (``firmware_protocol.frame_to_wire``); CAN outputs take
+frames (summaries and status, re-packed by ``firmware_protocol.frame_to_can``). A pty ignores
+the baud rate, so ``PtyOutput`` paces its writes to ``baud`` itself (10 bits per byte, 8N1).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+import pty
+import select
+import time
+import tty
+from pathlib import Path
+from typing import Any
+
+from firmware_protocol import DELIMITER, frame_to_can
+
+__all__ = ["OutputError", "Output", "PtyOutput", "SlcanPtyOutput", "SerialOutput", "CanOutput", "ReplayOutput",
+           "make_output", "slcan_line"]
+
+
+class OutputError(RuntimeError):
+    """The output cannot be opened or written (the message names it)."""
+
+
+class Output:
+    """One destination. ``write`` returns False when the frame could not be delivered (no reader)."""
+
+    kind = "bytes"  # 'bytes': wire bytes of one frame; 'can': a frame object
+    name = ""
+    path: str | None = None
+
+    def open(self) -> None: ...
+
+    def write(self, item: Any) -> bool:
+        raise NotImplementedError
+
+    def close(self) -> None: ...
+
+    def reopen(self) -> None:
+        """The port closed and opened again (a cable pulled, a USB adapter re-enumerated)."""
+        self.close()
+        self.open()
+
+
+class _Paced:
+    """Holds writes to ``baud`` (10 bits per byte) times ``factor`` (the run's speed-up; 0: unpaced)."""
+
+    def __init__(self, baud: int, factor: float) -> None:
+        self.byte_s = 0.0 if factor <= 0 else 10.0 / (baud * factor)
+        self._free_at = 0.0
+
+    def before(self, n: int) -> None:
+        if not self.byte_s:
+            return
+        now = time.monotonic()
+        if self._free_at > now:
+            time.sleep(self._free_at - now)
+        self._free_at = max(now, self._free_at) + n * self.byte_s
+
+
+class PtyOutput(Output):
+    """The master side of a pseudo-terminal pair; readers open ``path`` (the slave, raw mode)."""
+
+    def __init__(self, *, baud: int = 921600, factor: float = 1.0, link: str | None = None,
+                 wait_reader_s: float = 60.0) -> None:
+        self.name = "pty"
+        self.link, self.wait_reader_s = link, wait_reader_s
+        self.pacer = _Paced(baud, factor)
+        self._master: int | None = None
+        self._need_delimiter = True
+        self.paths: list[str] = []
+
+    def open(self) -> None:
+        master, slave = pty.openpty()
+        tty.setraw(slave)  # no echo, no CR/LF translation: the bytes pass unchanged
+        self.path = os.ttyname(slave)
+        os.close(slave)  # the reader opens it; POLLHUP on the master says whether anyone has
+        os.set_blocking(master, False)
+        self._master = master
+        self.paths.append(self.path)
+        if self.link:
+            tmp = f"{self.link}.tmp{os.getpid()}"
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+            os.symlink(self.path, tmp)
+            os.replace(tmp, self.link)  # atomic: a reader never sees the link missing or half-made
+        self._need_delimiter = True
+
+    def has_reader(self) -> bool:
+        if self._master is None:
+            return False
+        p = select.poll()
+        p.register(self._master, select.POLLHUP)
+        return not any(ev & select.POLLHUP for _, ev in p.poll(0))
+
+    def wait_reader(self, timeout_s: float | None = None) -> bool:
+        """Wait until some process has the slave open (and a little longer: its open flushes input)."""
+        deadline = time.monotonic() + (self.wait_reader_s if timeout_s is None else timeout_s)
+        while not self.has_reader():
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.02)
+        time.sleep(0.2)  # pyserial's open resets the input buffer after the fd is open
+        self._drain()
+        return True
+
+    def _drain(self) -> None:
+        """Read (and ignore) what the reader wrote to us, so its writes never block."""
+        while True:
+            try:
+                if not os.read(self._master, 4096):
+                    return
+            except OSError:
+                return
+
+    def write(self, item: bytes) -> bool:
+        if self._master is None:
+            raise OutputError("pty is not open")
+        if not self.has_reader():
+            self._need_delimiter = True
+            return False
+        data = (DELIMITER if self._need_delimiter else b"") + item
+        self._need_delimiter = False
+        self.pacer.before(len(data))
+        return self._write_all(data)
+
+    def _write_all(self, data: bytes) -> bool:
+        view = memoryview(data)
+        p = select.poll()
+        p.register(self._master, select.POLLOUT | select.POLLHUP)
+        while view:
+            events = p.poll(1000)
+            if any(ev & select.POLLHUP for _, ev in events):
+                self._need_delimiter = True
+                return False
+            if not events:
+                continue
+            try:
+                view = view[os.write(self._master, view):]
+            except BlockingIOError:
+                continue
+            except OSError as err:
+                if err.errno == errno.EIO:
+                    self._need_delimiter = True
+                    return False
+                raise
+        return True
+
+    def close(self) -> None:
+        m, self._master = self._master, None
+        if m is not None:
+            os.close(m)
+
+    def reopen(self) -> None:
+        """Close the pair (readers get EIO) and make a new one, repointing ``link``."""
+        self.close()
+        self.open()
+
+
+def slcan_line(arbitration_id: int, data: bytes) -> bytes:
+    """An SLCAN receive line for a classic 11-bit frame: ``t`` IIID DD.. ``\\r`` (python-can's slcan format)."""
+    if not 0 <= arbitration_id <= 0x7FF or len(data) > 8:
+        raise ValueError(f"not a classic 11-bit CAN frame: id 0x{arbitration_id:x}, {len(data)} bytes")
+    return f"t{arbitration_id:03X}{len(data)}{data.hex().upper()}\r".encode()
+
+
+class SlcanPtyOutput(PtyOutput):
+    """A USB-CAN adapter speaking SLCAN on a pty: acknowledges commands, forwards frames while the channel is open."""
+
+    kind = "can"
+
+    def __init__(self, *, node_id: int = 0, **kw: Any) -> None:
+        super().__init__(**kw)
+        self.name = "slcan-pty"
+        self.node_id = node_id
+        self._cmd = bytearray()
+        self.bus_open = False
+
+    def _serve(self) -> None:
+        """Answer the reader's SLCAN commands (each line gets the adapter's OK, a CR)."""
+        while True:
+            try:
+                chunk = os.read(self._master, 4096)
+            except OSError:
+                return
+            if not chunk:
+                return
+            self._cmd += chunk
+            while (i := self._cmd.find(b"\r")) >= 0:
+                cmd, self._cmd = bytes(self._cmd[:i]), self._cmd[i + 1:]
+                if cmd[:1] in (b"O", b"L"):
+                    self.bus_open = True
+                elif cmd[:1] == b"C":
+                    self.bus_open = False
+                self._write_all(b"\r")
+
+    def wait_reader(self, timeout_s: float | None = None) -> bool:
+        """Wait until a reader has opened the channel (its ``O`` command)."""
+        deadline = time.monotonic() + (self.wait_reader_s if timeout_s is None else timeout_s)
+        while not (self.has_reader() and self.bus_open):
+            if time.monotonic() >= deadline:
+                return False
+            if self.has_reader():
+                self._serve()
+            time.sleep(0.02)
+        return True
+
+    def write(self, item: Any) -> bool:
+        if self.has_reader():
+            self._serve()
+        else:
+            self.bus_open = False
+        if not self.bus_open:
+            return False
+        lines = b"".join(slcan_line(m.arbitration_id, m.data) for m in frame_to_can(item, self.node_id))
+        self.pacer.before(len(lines))
+        return self._write_all(lines)
+
+    def open(self) -> None:
+        super().open()
+        self.bus_open = False
+        self._cmd.clear()
+
+
+class SerialOutput(Output):
+    """A serial device or pyserial URL (the UART paces itself)."""
+
+    def __init__(self, url: str, *, baud: int = 921600) -> None:
+        self.name = self.path = url
+        self.baud = baud
+        self._ser = None
+
+    def open(self) -> None:
+        import serial
+
+        try:
+            self._ser = serial.serial_for_url(self.url, baudrate=self.baud, write_timeout=5.0)
+        except (serial.SerialException, ValueError) as err:
+            raise OutputError(f"cannot open serial output {self.url}: {err}") from err
+        self._ser.write(DELIMITER)
+
+    @property
+    def url(self) -> str:
+        return self.name
+
+    def write(self, item: bytes) -> bool:
+        import serial
+
+        try:
+            self._ser.write(item)
+        except (serial.SerialException, OSError) as err:
+            raise OutputError(f"writing to {self.url} failed: {err}") from err
+        return True
+
+    def close(self) -> None:
+        s, self._ser = self._ser, None
+        if s is not None:
+            with contextlib.suppress(OSError):
+                s.close()
+
+
+class CanOutput(Output):
+    """A python-can bus; summaries and status as classic-CAN message trains."""
+
+    kind = "can"
+
+    def __init__(self, interface: str, channel: str, *, node_id: int = 0, bitrate: int | None = None) -> None:
+        self.interface, self.channel, self.node_id, self.bitrate = interface, channel, node_id, bitrate
+        self.name = self.path = f"{interface}:{channel}"
+        self._bus = None
+
+    def open(self) -> None:
+        import can
+
+        kw = {"bitrate": self.bitrate} if self.bitrate else {}
+        try:
+            self._bus = can.Bus(interface=self.interface, channel=self.channel, **kw)
+        except (can.CanError, OSError, ValueError, ImportError) as err:
+            raise OutputError(f"cannot open CAN bus {self.name}: {err}") from err
+
+    def write(self, item: Any) -> bool:
+        import can
+
+        for m in frame_to_can(item, self.node_id):
+            try:
+                self._bus.send(can.Message(arbitration_id=m.arbitration_id, data=m.data, is_extended_id=False))
+            except can.CanError as err:
+                raise OutputError(f"sending on {self.name} failed: {err}") from err
+        return True
+
+    def close(self) -> None:
+        b, self._bus = self._bus, None
+        if b is not None:
+            b.shutdown()
+
+
+class ReplayOutput(Output):
+    """A file of serial wire bytes, the format ``edge-diag --replay`` reads."""
+
+    def __init__(self, path: str) -> None:
+        self.name = self.path = path
+        self._f = None
+
+    def open(self) -> None:
+        try:
+            self._f = open(self.path, "ab")  # noqa: SIM115 - closed by close()
+        except OSError as err:
+            raise OutputError(f"cannot write replay file {self.path}: {err.strerror}") from err
+        self._f.write(DELIMITER)
+
+    def write(self, item: bytes) -> bool:
+        self._f.write(item)
+        return True
+
+    def reopen(self) -> None:
+        """A file is not unplugged: the frames of the closed window are simply missing from it."""
+
+    def close(self) -> None:
+        f, self._f = self._f, None
+        if f is not None:
+            f.close()
+
+
+def make_output(spec: str, *, baud: int, factor: float, link: str | None, node_id: int, wait_reader_s: float,
+                can_bitrate: int | None = None) -> Output:
+    """The output an ``--out`` value names (see the module docstring); ValueError for a value it cannot parse."""
+    if spec == "pty":
+        return PtyOutput(baud=baud, factor=factor, link=link, wait_reader_s=wait_reader_s)
+    if spec == "slcan-pty":
+        return SlcanPtyOutput(node_id=node_id, baud=baud, factor=factor, link=link, wait_reader_s=wait_reader_s)
+    kind, _, rest = spec.partition(":")
+    if kind == "serial" and rest:
+        return SerialOutput(rest, baud=baud)
+    if kind == "replay" and rest:
+        if Path(rest).exists():
+            raise ValueError(f"replay file {rest} exists; remove it or name another (it is not overwritten)")
+        return ReplayOutput(rest)
+    if kind == "can":
+        interface, _, channel = rest.partition(":")
+        if interface and channel:
+            return CanOutput(interface, channel, node_id=node_id, bitrate=can_bitrate)
+    raise ValueError(f"--out {spec!r}: expected pty, slcan-pty, serial:DEVICE_OR_URL, can:INTERFACE:CHANNEL "
+                     "or replay:FILE")
