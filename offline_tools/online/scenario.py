@@ -254,7 +254,7 @@ class _Table:
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
             u = f" ({unit})" if unit else ""
             raise ScenarioError(f"{self.where}.{key} = {v!r} must be a finite number{u}")
-        self._range(key, float(v), low, high, positive, unit)
+        self._range(key, v, low, high, positive, unit)
         return float(v)
 
     def integer(self, key: str, default: Any = None, *, low: int | None = None, high: int | None = None) -> int:

@@ -148,9 +148,12 @@ class BlockSynthesizer:
         counts = (steps * self._widen).astype(np.int16)
 
         edges = None
-        if sc.node.keyphasor:
-            ks = np.arange(math.ceil(theta[0] / (2 * math.pi)), math.floor(theta[-1] / (2 * math.pi)) + 1)
-            edges = np.unique(np.rint(np.interp(2 * math.pi * ks, theta, tau) * 1e9).astype(np.uint32))
+        if sc.node.keyphasor:  # every edge in [t_k, t_k + T): the node's timer sees edges between samples too
+            th = np.append(theta, self._theta)
+            ta = np.append(tau, T)
+            ks = np.arange(math.ceil(th[0] / (2 * math.pi)), math.ceil(th[-1] / (2 * math.pi)))
+            ns = np.rint(np.interp(2 * math.pi * ks, th, ta) * 1e9)
+            edges = np.unique(np.minimum(ns, T * 1e9 - 1).astype(np.uint32))
         speed = float((theta[-1] - theta[0]) / tau[-1])
         mag, loc, _ = sc.imbalance_at(t)
         mid = n // 2
