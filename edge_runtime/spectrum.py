@@ -1,0 +1,150 @@
+"""1X extraction: an accelerometer block -> per-channel complex 1X displacement and speed.
+
+Two methods, chosen by what the block carries:
+
+- **Synchronous** (keyphasor edges, >= 2 in the block): the rotor angle theta(t) is
+  interpolated linearly between edges (theta = 2 pi k at edge k, so speed may drift from one
+  revolution to the next), and over the whole revolutions between the first and the last edge
+
+      X = 1 / (pi R) * sum_i a(t_i) exp(-j theta_i) d theta_i,     d theta_i = theta_{i+1} - theta_i
+
+  the order-1 Fourier coefficient in the angle domain (a per-revolution DFT on the angle
+  grid, without resampling the signal). For a(t) = A cos(theta + phi) it is A exp(j phi): phase
+  relative to the keyphasor (protocol.py states the convention). Speed = 2 pi R / (t_last - t_first).
+- **Windowed FFT** (no edges): Hann window, rfft, peak searched only within
+  +-``search_frac`` of the frame's reported speed. Amplitude from the energy of the band
+  around the peak (Parseval: robust to a peak smeared by speed drift), frequency as the
+  band's power-weighted centroid (the block's mean 1X frequency). Phase is relative to the block
+  start, not to the rotor: ``phase_referenced`` is False. A harmonic check then looks for a
+  peak at half the found frequency: if one carries at least half the amplitude, the found peak
+  may be 2X (a speed sensor counting two pulses per revolution), and the result is flagged.
+
+Acceleration is turned into displacement by dividing by -omega^2 (protocol.accel_to_displacement_um).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from firmware_protocol import AccelBlock
+
+from .protocol import accel_to_displacement_um, acceleration, edge_times_s
+
+__all__ = ["OneX", "one_x", "synchronous_1x", "fft_1x"]
+
+SEARCH_FRAC = 0.05
+"""Half-width of the 1X search band around the reported speed, fraction of it."""
+BAND_FRAC = 0.02
+"""Half-width of the band whose energy is the 1X amplitude, fraction of the peak frequency
+(covers +-0.5 % drift with margin); at least ``BAND_MIN_BINS`` bins."""
+BAND_MIN_BINS = 4
+MIN_PEAK_SNR = 10.0
+"""Band power over (bins x median bin power) below which no 1X is declared found."""
+HARMONIC_RATIO = 0.5
+"""A half-frequency peak with at least this fraction of the found amplitude flags 'harmonic_ambiguous'."""
+
+
+@dataclass(frozen=True)
+class OneX:
+    """The 1X of one frame."""
+
+    displacement_um: np.ndarray
+    """(channels,) complex128, 1X displacement, micrometres 0-peak (phase convention: protocol.py)."""
+    speed_rad_s: float
+    """Rotor speed the 1X belongs to, rad/s."""
+    method: str
+    """'synchronous', 'fft' or 'summary'."""
+    phase_referenced: bool
+    """True when the phases are relative to the keyphasor."""
+    flags: tuple[str, ...] = ()
+    """Reasons not to trust it (e.g. 'harmonic_ambiguous', 'no_1x_peak'); empty when fine."""
+
+
+def synchronous_1x(acc: np.ndarray, fs: float, edges_s: np.ndarray) -> tuple[np.ndarray, float]:
+    """(complex 1X acceleration (C,) m/s^2, speed rad/s) from samples between keyphasor edges.
+
+    acc : (N, C) float, m/s^2; fs : sample rate, Hz; edges_s : (E >= 2,) edge times after the
+    first sample, s, strictly increasing.
+    """
+    n = acc.shape[0]
+    t = np.arange(n) / fs
+    t0, t1 = edges_s[0], edges_s[-1]
+    revs = edges_s.size - 1
+    # the samples inside [t0, t1]
+    i0, i1 = int(math.ceil(t0 * fs)), min(int(math.floor(t1 * fs)), n - 1)
+    if i1 - i0 < 4:
+        raise ValueError("fewer than 4 samples between the first and last keyphasor edge")
+    theta_edges = 2.0 * math.pi * np.arange(edges_s.size)
+    tt = t[i0 : i1 + 1]
+    theta = np.interp(tt, edges_s, theta_edges)
+    # d theta of each sample: midpoint rule on the angle grid, the ends clipped to [0, 2 pi R]
+    mid = np.interp(np.concatenate(([t0], 0.5 * (tt[1:] + tt[:-1]), [t1])), edges_s, theta_edges)
+    dtheta = np.diff(mid)
+    x = (acc[i0 : i1 + 1].T * (np.exp(-1j * theta) * dtheta)).sum(axis=1) / (math.pi * revs)
+    speed = 2.0 * math.pi * revs / (t1 - t0)
+    return x, speed
+
+
+def _band_energy(power: np.ndarray, k: int, half: int) -> tuple[float, float]:
+    """(energy, power-weighted centroid bin) of power[k - half : k + half + 1]."""
+    lo, hi = max(k - half, 1), min(k + half + 1, power.size)
+    p = power[lo:hi]
+    e = float(p.sum())
+    return e, float((np.arange(lo, hi) * p).sum() / e) if e > 0 else float(k)
+
+
+def fft_1x(
+    acc: np.ndarray, fs: float, reported_speed_rad_s: float
+) -> tuple[np.ndarray, float, tuple[str, ...]]:
+    """(complex 1X acceleration (C,) m/s^2, speed rad/s, flags) by windowed FFT near the reported speed.
+
+    acc : (N, C) float, m/s^2. The amplitude and centroid are taken on the channel sum of
+    band powers for the frequency, per channel for the amplitude.
+    """
+    n = acc.shape[0]
+    w = np.hanning(n)
+    spec = np.fft.rfft((acc - acc.mean(axis=0)) * w[:, None], axis=0)  # (n//2+1, C)
+    power = (spec.real**2 + spec.imag**2).sum(axis=1)
+    df = fs / n
+    f_rep = reported_speed_rad_s / (2.0 * math.pi)
+    lo = max(int(math.floor(f_rep * (1 - SEARCH_FRAC) / df)), 1)
+    hi = min(int(math.ceil(f_rep * (1 + SEARCH_FRAC) / df)) + 1, power.size)
+    if hi - lo < 1:
+        raise ValueError(f"reported speed {reported_speed_rad_s} rad/s is outside the block's 0..{fs / 2} Hz band")
+    k = lo + int(np.argmax(power[lo:hi]))
+    half = max(BAND_MIN_BINS, int(math.ceil(BAND_FRAC * k)))
+    energy, centroid = _band_energy(power, k, half)
+    floor = float(np.median(power[1:])) + 1e-300
+    flags: list[str] = []
+    if energy < MIN_PEAK_SNR * floor * (2 * half + 1):
+        flags.append("no_1x_peak")
+    k2 = int(round(centroid / 2))
+    if k2 >= 1:
+        e2, _ = _band_energy(power, k2, max(BAND_MIN_BINS, half // 2))
+        if e2 >= HARMONIC_RATIO**2 * energy and e2 > MIN_PEAK_SNR * floor * (2 * half + 1):
+            flags.append("harmonic_ambiguous")
+    lo_b, hi_b = max(k - half, 1), min(k + half + 1, power.size)
+    ch_energy = (np.abs(spec[lo_b:hi_b]) ** 2).sum(axis=0)
+    amp = 2.0 * np.sqrt(ch_energy / (n * float((w**2).sum())))
+    x = amp * np.exp(1j * np.angle(spec[k]))  # phase vs block start, not referenced to the rotor
+    return x, 2.0 * math.pi * centroid * df, tuple(flags)
+
+
+def one_x(block: AccelBlock) -> OneX:
+    """The 1X of a block: synchronous when it has >= 2 keyphasor edges, else FFT near its speed.
+
+    ValueError when neither is possible (no edges and no reported speed, a speed above Nyquist).
+    """
+    acc = acceleration(block)
+    fs = float(block.sample_rate_hz)
+    edges = edge_times_s(block)
+    if edges is not None and edges.size >= 2:
+        x_acc, speed = synchronous_1x(acc, fs, edges)
+        return OneX(accel_to_displacement_um(x_acc, speed), speed, "synchronous", True)
+    if block.speed_rad_s is None or not block.speed_rad_s > 0:
+        raise ValueError("block has neither two keyphasor edges nor a reported speed: no 1X")
+    x_acc, speed, flags = fft_1x(acc, fs, float(block.speed_rad_s))
+    return OneX(accel_to_displacement_um(x_acc, speed), speed, "fft", False, flags)
