@@ -1,0 +1,179 @@
+"""Adaptive Schmidt-Kalman EKF over the bundle's fault parameters: (state, info) = step(state, ...).
+
+Model (random walk, per frame k):
+
+    x_k = x_{k-1} + w_k,        w_k ~ N(0, Q_k)
+    z_k = h(x_k, c, omega_k) + v_k,   v_k ~ N(0, R_k),  R_k = diag(sigma_s^2 + sigma_BVS^2(x_k))
+
+with c the consider parameters (the clearances' posterior N(c_bar, P_cc) from the bundle): a
+Schmidt-Kalman ("consider") filter (Schmidt 1966; Simon, *Optimal State Estimation*, 2006,
+sec. 7.5) keeps the cross-covariance C = cov(x, c) and the fixed P_cc, never updates c, and
+so carries their uncertainty into every gain and covariance, including its correlation
+from frame to frame, which a white term H_c P_cc H_c^T added to R would ignore.
+
+Update (H = dh/dx, H_c = dh/dc at the predicted state, y = z - h(x^-)):
+
+    S   = H P^- H^T + H C H_c^T + H_c C^T H^T + H_c P_cc H_c^T + R
+    K   = (P^- H^T + C H_c^T) S^-1                  (solved by Cholesky, no inverse)
+    x^+ = x^- + K y
+    [P^+ C^+; C^+T P_cc] = A P_aug A^T + [K; 0] R [K; 0]^T,   A = I - [K; 0] [H  H_c]
+
+the Joseph form on the augmented covariance, valid for the consider gain [K; 0] that is not
+the optimal gain of the augmented system. With P_cc = 0 it is the textbook EKF update.
+
+Process noise adaptation: innovation-based covariance matching over a sliding window
+(Mohamed & Schwarz, "Adaptive Kalman filtering for INS/GPS", J. Geodesy 73, 193-203, 1999,
+eq. 29): Q_k = (1/N) sum_{j in window} dx_j dx_j^T with dx_j = K_j y_j, its diagonal floored
+at the bundle's process-noise floor. Chosen because the bundle's adaptation settings name a
+window (N frames), it needs no tuning constant beyond N, and it tracks exactly what the
+filter needs: when the truth moves (a lost blade fragment), the corrections grow and Q with
+them; when it stands still, Q falls back to the floor.
+
+Gating: NIS = y^T S^-1 y beyond the chi-square quantile (m dof, ``gate_prob``) marks the frame an
+outlier: the state is not updated (predict-only), but its correction K y still enters the
+adaptation window, so a real step change inflates Q until it passes the gate.
+
+Constraints: after the update the mean is clipped into the training domain [low, high] of each
+state input (estimate projection with W = I, Simon 2010 "Kalman filtering with state
+constraints: a survey", IET CTA 4(8)); the covariance is left as it is. A non-negative
+magnitude is the case low = 0.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from .stats import chi2_ppf
+
+__all__ = ["FilterConfig", "FilterState", "StepInfo", "initial_state", "predict", "update", "adapt_q"]
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Fixed settings of one filter (arrays are not modified)."""
+
+    low: np.ndarray
+    """(n,) lower bound of each state, its unit."""
+    high: np.ndarray
+    """(n,) upper bound of each state, its unit."""
+    q_floor: np.ndarray
+    """(n,) process-noise variance floor per frame, unit^2."""
+    P_cc: np.ndarray
+    """(p, p) covariance of the consider parameters, their unit^2 (zeros to ignore them)."""
+    sensor_var: float
+    """Sensor noise variance, um^2."""
+    window: int = 20
+    """Frames in the adaptation window (0: Q stays at the floor, the non-adaptive filter)."""
+    gate_prob: float = 0.999
+    """Chi-square probability of the outlier gate."""
+
+    def gate(self, m: int) -> float:
+        """NIS above which an innovation of m components is an outlier."""
+        return chi2_ppf(self.gate_prob, m)
+
+
+class FilterState(NamedTuple):
+    """Filter state after frame k. Arrays are never modified in place."""
+
+    x: np.ndarray
+    """(n,) state mean, the bundle inputs' units."""
+    P: np.ndarray
+    """(n, n) state covariance."""
+    C: np.ndarray
+    """(n, p) cross-covariance of state and consider parameters."""
+    Q: np.ndarray
+    """(n, n) process noise the next predict adds."""
+    window: tuple[np.ndarray, ...]
+    """The last <= N corrections' outer products dx dx^T, (n, n) each."""
+    k: int
+    """Frames processed."""
+
+
+class StepInfo(NamedTuple):
+    """Diagnostics of one update."""
+
+    y: np.ndarray
+    """(m,) innovation, um."""
+    S: np.ndarray
+    """(m, m) innovation covariance, um^2."""
+    nis: float
+    """Normalised innovation squared y^T S^-1 y."""
+    log_likelihood: float
+    """log N(y; 0, S)."""
+    updated: bool
+    """False when the frame was gated as an outlier (state not updated)."""
+    clipped: bool
+    """True when the mean was clipped into the domain."""
+
+
+def initial_state(x0: np.ndarray, P0: np.ndarray, p: int, q_floor: np.ndarray) -> FilterState:
+    """The prior: mean x0 (n,), covariance P0 (n, n), no correlation with the p consider parameters."""
+    x0, P0 = np.asarray(x0, dtype=float), np.asarray(P0, dtype=float)
+    n = x0.size
+    if P0.shape != (n, n):
+        raise ValueError(f"P0 has shape {P0.shape}, the state has {n} components")
+    return FilterState(x0, P0, np.zeros((n, p)), np.diag(np.asarray(q_floor, dtype=float)), (), 0)
+
+
+def predict(state: FilterState) -> FilterState:
+    """Random walk: x^- = x, P^- = P + Q, C^- = C (the consider parameters are constant)."""
+    return state._replace(P=state.P + state.Q, k=state.k + 1)
+
+
+def adapt_q(state: FilterState, dx: np.ndarray | None, cfg: FilterConfig) -> FilterState:
+    """Append dx dx^T (if any) to the window and set Q = mean(window), diagonal floored (Mohamed & Schwarz)."""
+    if cfg.window <= 0:
+        return state._replace(Q=np.diag(cfg.q_floor))
+    window = state.window
+    if dx is not None:
+        window = (*window, np.outer(dx, dx))[-cfg.window :]
+    Q = sum(window) / len(window) if window else np.zeros_like(state.P)
+    Q = np.array(Q, dtype=float)
+    np.fill_diagonal(Q, np.maximum(np.diag(Q), cfg.q_floor))
+    return state._replace(Q=Q, window=window)
+
+
+def update(
+    state: FilterState,
+    z: np.ndarray,
+    h: np.ndarray,
+    H: np.ndarray,
+    Hc: np.ndarray,
+    R: np.ndarray,
+    cfg: FilterConfig,
+) -> tuple[FilterState, StepInfo]:
+    """Schmidt-Kalman update of the predicted ``state`` with z (m,) um, h (m,), H (m, n), Hc (m, p), R (m, m)."""
+    x, P, C = state.x, state.P, state.C
+    n, p, m = x.size, C.shape[1], z.size
+    y = z - h
+    PHt = P @ H.T + C @ Hc.T  # (n, m): cov(x, z)
+    S = H @ PHt + Hc @ (C.T @ H.T) + Hc @ cfg.P_cc @ Hc.T + R
+    S = 0.5 * (S + S.T)
+    L = np.linalg.cholesky(S)
+    # K = PHt S^-1 via two triangular solves on S = L L^T
+    K = np.linalg.solve(L.T, np.linalg.solve(L, PHt.T)).T
+    w = np.linalg.solve(L, y)
+    nis = float(w @ w)
+    loglik = -0.5 * (nis + 2.0 * float(np.log(np.diag(L)).sum()) + m * math.log(2.0 * math.pi))
+    dx = K @ y
+    if nis > cfg.gate(m):
+        state = adapt_q(state, dx, cfg)
+        return state, StepInfo(y, S, nis, loglik, False, False)
+    # Joseph form on the augmented covariance [[P, C], [C^T, P_cc]] with gain [K; 0]
+    P_aug = np.block([[P, C], [C.T, cfg.P_cc]])
+    KH = np.zeros((n + p, n + p))
+    KH[:n] = K @ np.hstack([H, Hc])
+    A = np.eye(n + p) - KH
+    P_aug = A @ P_aug @ A.T
+    P_aug[:n, :n] += K @ R @ K.T
+    P_new = 0.5 * (P_aug[:n, :n] + P_aug[:n, :n].T)
+    x_new = x + dx
+    clipped = bool(np.any(x_new < cfg.low) or np.any(x_new > cfg.high))
+    x_new = np.clip(x_new, cfg.low, cfg.high)
+    state = state._replace(x=x_new, P=P_new, C=P_aug[:n, n:].copy())
+    state = adapt_q(state, dx, cfg)
+    return state, StepInfo(y, S, nis, loglik, True, clipped)

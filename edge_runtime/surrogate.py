@@ -1,0 +1,177 @@
+"""The bundle as a measurement model: h(x; c, omega), its Jacobians and variance, one ONNX call.
+
+Roles of the bundle's inputs: the filter's state are the inputs named in ``filter.state``;
+the consider parameters are ``influential_parameters.parameters`` (held at their posterior
+mean, their covariance carried by the filter); the one remaining input is the speed (its unit
+must be rad/s). Nothing here knows what the parameters mean.
+
+Which measured quantity each output is: ``outputs[j].measures`` = {"channel": c, "part":
+"amplitude" | "real" | "imag"} when the bundle declares it; without it output j is the
+amplitude of channel j (the version-1 default bundles). "real"/"imag" parts need a
+keyphasor-referenced phase.
+
+Jacobians: central differences on a stencil of 1 + 2 (n + p) rows, evaluated in one batched
+ONNX call per frame; a state step that would leave the training domain is shortened to stay in
+it (the difference quotient uses the actual step).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .bundle import Bundle
+from .errors import ConfigError
+from .spectrum import OneX
+
+__all__ = ["OutputSpec", "Evaluation", "SurrogateModel", "PARTS"]
+
+PARTS = ("amplitude", "real", "imag")
+STATE_STEP_FRAC = 1e-3
+"""State finite-difference step, fraction of the parameter's training range."""
+ENVELOPE_MARGIN = 1.5
+"""A measured 1X more than this times the largest prediction over the domain is out of domain."""
+
+
+@dataclass(frozen=True)
+class OutputSpec:
+    """What bundle output j measures: a part of one channel's complex 1X displacement, um."""
+
+    channel: int
+    part: str
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """The model at one state: h (m,) um, H (m, n), Hc (m, p) um per unit, var (m,) um^2 (BVS-corrected)."""
+
+    h: np.ndarray
+    H: np.ndarray
+    Hc: np.ndarray
+    var: np.ndarray
+
+
+class SurrogateModel:
+    """Maps (state, speed) to the bundle's outputs; knows the domain and the output envelope."""
+
+    def __init__(self, bundle: Bundle) -> None:
+        cfg = bundle.config
+        names = bundle.input_names
+        self.state_names: list[str] = list(cfg["filter"]["state"])
+        self.consider_names: list[str] = list(cfg["influential_parameters"]["parameters"])
+        missing = [p for p in self.state_names + self.consider_names if p not in names]
+        if missing:
+            raise ConfigError(f"{bundle.path}: filter state / influential parameters {missing} are not bundle inputs")
+        rest = [p for p in names if p not in self.state_names + self.consider_names]
+        if len(rest) != 1:
+            raise ConfigError(f"{bundle.path}: expected exactly one speed input besides state and consider, got {rest}")
+        speed_in = cfg["inputs"][names.index(rest[0])]
+        if speed_in["unit"] != "rad/s":
+            raise ConfigError(
+                f"{bundle.path}: input {rest[0]!r} is taken as the speed but its unit is {speed_in['unit']}"
+            )
+        self.bundle = bundle
+        self._idx_state = np.array([names.index(p) for p in self.state_names])
+        self._idx_consider = np.array([names.index(p) for p in self.consider_names], dtype=int)
+        self._idx_speed = names.index(rest[0])
+        by = {i["name"]: i for i in cfg["inputs"]}
+        self.low = np.array([by[p]["low"] for p in self.state_names], dtype=float)
+        self.high = np.array([by[p]["high"] for p in self.state_names], dtype=float)
+        self.speed_domain = (float(speed_in["low"]), float(speed_in["high"]))
+        ip = cfg["influential_parameters"]
+        self.c_mean = np.asarray(ip["posterior_mean"], dtype=float)
+        self.c_cov = np.asarray(ip["posterior_cov"], dtype=float)
+        p = len(self.consider_names)
+        if self.c_mean.shape != (p,) or self.c_cov.shape != (p, p):
+            raise ConfigError(f"{bundle.path}: influential_parameters mean/cov do not have {p} entries")
+        c_range = np.array([by[q]["high"] - by[q]["low"] for q in self.consider_names], dtype=float)
+        self._c_step = np.maximum(np.sqrt(np.clip(np.diag(self.c_cov), 0, None)), STATE_STEP_FRAC * c_range)
+        self._x_step = STATE_STEP_FRAC * (self.high - self.low)
+        self.outputs = self._output_specs(cfg)
+        self.needs_phase = any(o.part != "amplitude" for o in self.outputs)
+        self._envelope_speeds, self._envelope = self._build_envelope()
+
+    @staticmethod
+    def _output_specs(cfg: dict) -> tuple[OutputSpec, ...]:
+        specs = []
+        for j, o in enumerate(cfg["outputs"]):
+            m = o.get("measures", {"channel": j, "part": "amplitude"})
+            if m.get("part") not in PARTS or not isinstance(m.get("channel"), int) or m["channel"] < 0:
+                raise ConfigError(f"output {o['name']!r}: measures must be {{channel >= 0, part in {PARTS}}}, got {m}")
+            specs.append(OutputSpec(m["channel"], m["part"]))
+        return tuple(specs)
+
+    @property
+    def n(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def p(self) -> int:
+        return len(self.consider_names)
+
+    @property
+    def channels_needed(self) -> int:
+        return 1 + max(o.channel for o in self.outputs)
+
+    def measurement(self, onex: OneX) -> np.ndarray:
+        """z (m,) um: the bundle's outputs as measured in ``onex``. ValueError if it lacks a channel/phase."""
+        d = onex.displacement_um
+        if d.size < self.channels_needed:
+            raise ValueError(f"frame has {d.size} channels, the bundle's outputs need {self.channels_needed}")
+        if self.needs_phase and not onex.phase_referenced:
+            raise ValueError("the bundle measures real/imaginary 1X parts: the frame needs a keyphasor phase")
+        part = {"amplitude": np.abs, "real": np.real, "imag": np.imag}
+        return np.array([part[o.part](d[o.channel]) for o in self.outputs], dtype=float)
+
+    def _rows(self, X: np.ndarray, C: np.ndarray, speed: float) -> np.ndarray:
+        rows = np.empty((X.shape[0], len(self.bundle.input_names)))
+        rows[:, self._idx_state] = X
+        if self.p:
+            rows[:, self._idx_consider] = C
+        rows[:, self._idx_speed] = speed
+        return rows
+
+    def predict(self, x: np.ndarray, speed: float) -> tuple[np.ndarray, np.ndarray]:
+        """Mean (m,) um and BVS-corrected variance (m,) um^2 at state x (n,), consider mean, speed rad/s."""
+        mean, _, var = self.bundle.predict(self._rows(np.atleast_2d(x), self.c_mean[None, :], speed))
+        return mean[0], var[0]
+
+    def evaluate(self, x: np.ndarray, speed: float) -> Evaluation:
+        """h, H, Hc and variance at x (n,) and speed rad/s, from one batched ONNX call."""
+        n, p = self.n, self.p
+        lo_x = np.maximum(x - self._x_step, self.low)
+        hi_x = np.minimum(x + self._x_step, self.high)
+        X = np.repeat(x[None, :], 1 + 2 * (n + p), axis=0)
+        C = np.repeat(self.c_mean[None, :], 1 + 2 * (n + p), axis=0)
+        for i in range(n):
+            X[1 + 2 * i, i], X[2 + 2 * i, i] = hi_x[i], lo_x[i]
+        for j in range(p):
+            C[1 + 2 * (n + j), j] += self._c_step[j]
+            C[2 + 2 * (n + j), j] -= self._c_step[j]
+        mean, _, var = self.bundle.predict(self._rows(X, C, speed))
+        dx = np.where(hi_x > lo_x, hi_x - lo_x, 1.0)
+        H = ((mean[1 : 1 + 2 * n : 2] - mean[2 : 2 + 2 * n : 2]) / dx[:, None]).T
+        Hc = ((mean[1 + 2 * n :: 2] - mean[2 + 2 * n :: 2]) / (2.0 * self._c_step[:, None])).T
+        return Evaluation(h=mean[0], H=H.reshape(-1, n), Hc=Hc.reshape(-1, p), var=var[0])
+
+    def _build_envelope(self, speeds: int = 64, per_dim: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(speeds (S,), largest |prediction| (S, m) um) over a grid of the state domain, one ONNX call."""
+        k = per_dim or (5 if self.n <= 2 else 3 if self.n <= 4 else 2)
+        axes = [np.linspace(lo, hi, k) for lo, hi in zip(self.low, self.high, strict=True)]
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, self.n)
+        w = np.linspace(*self.speed_domain, speeds)
+        rows = np.concatenate([self._rows(grid, self.c_mean[None, :], s) for s in w])
+        mean, _, _ = self.bundle.predict(rows)
+        return w, np.abs(mean).reshape(speeds, grid.shape[0], -1).max(axis=1)
+
+    def out_of_domain(self, z: np.ndarray, speed: float) -> list[str]:
+        """Reasons (possibly none) why a measurement z (m,) um at speed rad/s is outside the training domain."""
+        lo, hi = self.speed_domain
+        if not lo <= speed <= hi:
+            return ["speed_out_of_domain"]
+        i = int(np.clip(np.searchsorted(self._envelope_speeds, speed), 1, self._envelope_speeds.size - 1))
+        bound = np.maximum(self._envelope[i - 1], self._envelope[i])
+        if np.any(np.abs(z) > ENVELOPE_MARGIN * bound + 5.0 * self.bundle.config["sensor_noise_um"]):
+            return ["amplitude_out_of_domain"]
+        return []

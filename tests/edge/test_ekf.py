@@ -1,0 +1,115 @@
+"""The EKF step: filterpy equivalence, Monte Carlo consistency (NEES), step re-acquisition."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from edge_runtime.bundle import load_bundle
+from edge_runtime.ekf import FilterConfig, initial_state, predict, update
+from edge_runtime.surrogate import SurrogateModel
+from edge_runtime.tracker import filter_config, prior, track
+
+
+@pytest.fixture(scope="module")
+def bundle():
+    return load_bundle()
+
+
+@pytest.fixture(scope="module")
+def model(bundle):
+    return SurrogateModel(bundle)
+
+
+def test_non_adaptive_step_equals_filterpy(bundle, model):
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    rng = np.random.default_rng(0)
+    # no gate: filterpy has none
+    cfg = filter_config(bundle, model, consider=False, window=0, gate_prob=1.0 - 1e-15)
+    state = initial_state(np.array([4e-4, 0.7]), np.diag([1e-8, 0.01]), model.p, cfg.q_floor)
+    ekf = ExtendedKalmanFilter(dim_x=2, dim_z=2)
+    ekf.x, ekf.P, ekf.F, ekf.Q = state.x.copy(), state.P.copy(), np.eye(2), np.diag(cfg.q_floor)
+    truth = np.array([4.3e-4, 0.75])
+    for _ in range(30):
+        speed = rng.uniform(500, 3500)
+        z = model.predict(truth, speed)[0] + rng.normal(0, 0.02, 2)
+        state = predict(state)
+        ev = model.evaluate(state.x, speed)
+        R = np.diag(cfg.sensor_var + ev.var)
+        state, info = update(state, z, ev.h, ev.H, ev.Hc, R, cfg)
+        ekf.predict()
+        ekf.update(z, HJacobian=lambda x, H=ev.H: H, Hx=lambda x, h=ev.h: h, R=R)
+        assert info.updated
+        np.testing.assert_allclose(state.x, ekf.x, rtol=1e-9, atol=0)
+        scale = np.sqrt(np.outer(np.diag(ekf.P), np.diag(ekf.P)))
+        np.testing.assert_allclose(state.P / scale, ekf.P / scale, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(info.S, ekf.S, rtol=1e-9)
+
+
+def _monte_carlo(bundle, model, cfg: FilterConfig, runs: int, frames: int, seed: int):
+    """NEES (runs, frames) of the filter on truths drawn from its own model (random walk at the floor)."""
+    rng = np.random.default_rng(seed)
+    # away from the location where q2's amplitude has a node (~0.8 m): |q| is not differentiable
+    # there, and no EKF is consistent across it
+    x0 = np.array([5e-4, 0.95])
+    P0 = np.diag([2e-5, 0.01]) ** 2
+    L_cc = np.linalg.cholesky(model.c_cov)
+    nees = np.empty((runs, frames))
+    for r in range(runs):
+        truth = rng.multivariate_normal(x0, P0)
+        c_true = model.c_mean + L_cc @ rng.standard_normal(model.p)
+        state = initial_state(x0, P0, model.p, cfg.q_floor)
+        for k in range(frames):
+            truth = truth + rng.normal(0.0, np.sqrt(cfg.q_floor))
+            speed = rng.uniform(800, 3500)
+            rows = model._rows(truth[None, :], c_true[None, :], speed)
+            mean, _, var = bundle.predict(rows)
+            z = mean[0] + rng.normal(0.0, np.sqrt(cfg.sensor_var + var[0]))
+            state, res = track(state, z, speed, model, cfg)
+            e = state.x - truth
+            nees[r, k] = e @ np.linalg.solve(state.P, e)
+    return nees
+
+
+def test_nees_is_inside_its_95_band(bundle, model):
+    cfg = filter_config(bundle, model, window=0)
+    runs, frames = 60, 40
+    nees = _monte_carlo(bundle, model, cfg, runs, frames, seed=11)
+    # per frame, the average over runs of a consistent filter's NEES is chi2(n runs) / runs
+    lo, hi = stats.chi2.ppf([0.025, 0.975], 2 * runs) / runs
+    avg = nees.mean(axis=0)
+    inside = np.mean((avg >= lo) & (avg <= hi))
+    assert inside >= 0.8, (inside, avg)
+    # averaged over frames too (correlated in time, so the one-frame band is the looser test)
+    assert lo <= nees.mean() <= hi, nees.mean()
+
+
+def test_consider_term_makes_the_filter_more_consistent(bundle, model):
+    # truths are drawn with the clearances off their mean: ignoring P_cc makes the filter overconfident
+    with_c = _monte_carlo(bundle, model, filter_config(bundle, model, window=0), 30, 30, seed=2).mean()
+    without = _monte_carlo(bundle, model, filter_config(bundle, model, window=0, consider=False), 30, 30, seed=2)
+    assert abs(with_c - 2.0) < abs(without.mean() - 2.0)
+    assert without.mean() > with_c
+
+
+def test_step_change_is_reacquired(bundle, model):
+    rng = np.random.default_rng(5)
+    cfg = filter_config(bundle, model)
+    state = prior(bundle, model)
+    truth = np.array([1.5e-4, 0.9])
+    errors, outliers = [], 0
+    for k in range(120):
+        if k == 60:
+            truth = np.array([6e-4, 0.9])
+        speed = rng.uniform(800, 3500)
+        z = model.predict(truth, speed)[0] + rng.normal(0, 0.02, 2)
+        state, res = track(state, z, speed, model, cfg)
+        outliers += not res.info.updated
+        errors.append(abs(state.x[0] - truth[0]) / np.sqrt(state.P[0, 0]))
+        if k in (59, 119):
+            assert abs(state.x[0] - truth[0]) < 0.05 * truth[0], (k, state.x, truth)
+    # within 15 frames of the step the truth is back inside 3 standard deviations, and stays
+    assert max(errors[75:]) < 3.0, errors[60:]
+    assert outliers >= 1
