@@ -41,6 +41,7 @@ magnitude is the case low = 0.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -73,7 +74,12 @@ class FilterConfig:
 
     def gate(self, m: int) -> float:
         """NIS above which an innovation of m components is an outlier."""
-        return chi2_ppf(self.gate_prob, m)
+        return _gate(self.gate_prob, m)
+
+
+@functools.lru_cache(maxsize=64)
+def _gate(prob: float, m: int) -> float:
+    return chi2_ppf(prob, m)
 
 
 class FilterState(NamedTuple):

@@ -1,0 +1,106 @@
+"""From the filter state to what the engineer reads: per-parameter intervals, P(exceed), alarm.
+
+Intervals: mean +- 1.96 std of the Gaussian posterior, cut to the state's training domain.
+P(magnitude > U_per) with U_per the bundle's ISO 21940-11 permissible unbalance:
+
+- a scalar magnitude state (the default: the bundle's first state, or ``filter.alarm.quantity``
+  = {"state": NAME}): the Gaussian truncated to the domain (the filter keeps the mean in it);
+- complex unbalances at several planes (``filter.alarm.quantity`` = {"planes": [[RE, IM], ...]}):
+  P(max over planes of |U_k| > U_per), by a fixed set of standard-normal draws (drawn once
+  from the generator passed in) pushed through the posterior's Cholesky factor.
+
+Alarm with hysteresis: it rises when P >= ``p_on`` and falls only when P <= ``p_off``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from .errors import ConfigError
+from .stats import Z95, truncated_normal_sf
+
+__all__ = ["AlarmConfig", "AlarmState", "alarm_config", "exceed_probability", "alarm_step", "parameter_summary"]
+
+
+@dataclass(frozen=True)
+class AlarmConfig:
+    """Alarm settings."""
+
+    threshold: float
+    """Permissible unbalance, the magnitude state's unit (kg m for the default bundle)."""
+    index: int | None
+    """State index of a scalar magnitude, or None when ``planes`` is used."""
+    planes: tuple[tuple[int, int], ...]
+    """(real, imaginary) state indices per plane; empty for a scalar magnitude."""
+    draws: np.ndarray | None
+    """(D, n) standard-normal draws for the planes' probability; None for a scalar magnitude."""
+    p_on: float = 0.95
+    p_off: float = 0.5
+
+
+class AlarmState(NamedTuple):
+    """Whether the alarm is raised, and since which frame seq (None while not raised)."""
+
+    active: bool = False
+    since_seq: int | None = None
+
+
+def alarm_config(
+    bundle_config: dict, state_names: list[str], rng: np.random.Generator, *, p_on: float = 0.95,
+    p_off: float = 0.5, n_draws: int = 4096,
+) -> AlarmConfig:
+    """The alarm of a bundle; ConfigError when its quantity names unknown states or p_off >= p_on."""
+    if not 0.0 < p_off < p_on < 1.0:
+        raise ConfigError(f"alarm probabilities need 0 < p_off < p_on < 1, got p_off={p_off}, p_on={p_on}")
+    alarm = bundle_config["filter"]["alarm"]
+    thr = float(alarm["permissible_unbalance_kg_m"])
+    q = alarm.get("quantity", {"state": state_names[0]})
+    try:
+        if "planes" in q:
+            planes = tuple((state_names.index(re), state_names.index(im)) for re, im in q["planes"])
+            draws = rng.standard_normal((n_draws, len(state_names)))
+            return AlarmConfig(thr, None, planes, draws, p_on, p_off)
+        return AlarmConfig(thr, state_names.index(q["state"]), (), None, p_on, p_off)
+    except (ValueError, KeyError, TypeError) as err:
+        raise ConfigError(f"filter.alarm.quantity {q!r} does not name states of {state_names}") from err
+
+
+def exceed_probability(x: np.ndarray, P: np.ndarray, low: np.ndarray, high: np.ndarray, cfg: AlarmConfig) -> float:
+    """P(magnitude > threshold) under the posterior N(x, P) (x (n,), P (n, n)), see the module docstring."""
+    if cfg.index is not None:
+        i = cfg.index
+        return truncated_normal_sf(cfg.threshold, float(x[i]), float(np.sqrt(max(P[i, i], 0.0))),
+                                   float(low[i]), float(high[i]))
+    L = np.linalg.cholesky(P + 1e-30 * np.eye(x.size))
+    samples = x + cfg.draws @ L.T
+    mags = np.stack([np.hypot(samples[:, r], samples[:, m]) for r, m in cfg.planes], axis=1)
+    return float(np.mean(mags.max(axis=1) > cfg.threshold))
+
+
+def alarm_step(state: AlarmState, p: float, seq: int, cfg: AlarmConfig) -> AlarmState:
+    """The alarm after a frame with exceedance probability p (hysteresis between p_off and p_on)."""
+    if not state.active and p >= cfg.p_on:
+        return AlarmState(True, seq)
+    if state.active and p <= cfg.p_off:
+        return AlarmState(False, None)
+    return state
+
+
+def parameter_summary(
+    names: list[str], units: list[str], x: np.ndarray, P: np.ndarray, low: np.ndarray, high: np.ndarray
+) -> dict[str, dict[str, float | str]]:
+    """{name: {mean, std, lo95, hi95, unit}}: Gaussian 95 % interval cut to the domain [low, high]."""
+    std = np.sqrt(np.clip(np.diag(P), 0.0, None))
+    return {
+        name: {
+            "mean": float(x[i]),
+            "std": float(std[i]),
+            "lo95": float(max(x[i] - Z95 * std[i], low[i])),
+            "hi95": float(min(x[i] + Z95 * std[i], high[i])),
+            "unit": units[i],
+        }
+        for i, name in enumerate(names)
+    }

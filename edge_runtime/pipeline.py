@@ -1,0 +1,235 @@
+"""One received item in, at most one output record out: the stages after the link, timed.
+
+    Received -> (status / decode error: counted) -> spectrum (block) or summary -> checks
+             -> measurement z -> filter (update, predict-only or untouched) -> estimate record
+
+A frame is **not diagnosed** (its record says so, the filter is untouched) when it is clipped,
+its node's last status is FAULT, its speed is below the minimum, its 1X could not be found or
+is ambiguous, or it lacks the channels/phase the bundle's outputs need. It is **predict-only**
+(the covariance grows, the mean stays) when its speed or 1X lies outside the surrogate's
+training domain, or when finishing the update would overrun the time budget (the update's
+cost is predicted from a running mean of past updates). One filter per node.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from firmware_protocol import AccelBlock, DecodeError, Status, Summary1X
+
+from .bundle import Bundle
+from .ekf import FilterState
+from .estimate import AlarmState, alarm_config, alarm_step, exceed_probability, parameter_summary
+from .protocol import NodeHealth, Received, SeqTracker, is_clipped, summary_displacement_um
+from .spectrum import OneX, one_x
+from .surrogate import SurrogateModel
+from .tracker import filter_config, prior, track
+
+__all__ = ["Settings", "Counters", "Pipeline", "latency_percentiles"]
+
+MIN_SPEED_FRAC = 0.1
+"""Default minimum speed for diagnosis, fraction of the top of the bundle's speed domain."""
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Runtime settings (None: from the bundle)."""
+
+    budget_s: float | None = None
+    """Per-frame time budget, s (default: the bundle's time_budget_s)."""
+    min_speed_rad_s: float | None = None
+    """Frames slower than this are not diagnosed, rad/s (default: 10 % of the speed domain's top)."""
+    consider: bool = True
+    """Carry the clearances' posterior as consider parameters (False: fixed at their mean)."""
+    p_on: float = 0.95
+    p_off: float = 0.5
+    seed: int = 0
+    """Seed of the alarm's fixed draws (multi-plane bundles only)."""
+
+
+@dataclass
+class Counters:
+    """What happened since start-up; ``summary()`` is the last JSON line."""
+
+    received: int = 0
+    frames: int = 0
+    diagnosed: int = 0
+    predict_only: int = 0
+    status_frames: int = 0
+    outliers: int = 0
+    over_budget: int = 0
+    dropped: int = 0
+    reconnects: int = 0
+    skipped: Counter = field(default_factory=Counter)
+    decode_errors: Counter = field(default_factory=Counter)
+    latencies_ms: list[float] = field(default_factory=list)
+
+
+def latency_percentiles(values: list[float]) -> dict[str, float | None]:
+    """p50, p99 and max of latencies, ms (None when there are none)."""
+    if not values:
+        return {"p50_ms": None, "p99_ms": None, "max_ms": None}
+    a = np.asarray(values)
+    return {"p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max())}
+
+
+class Pipeline:
+    """Holds the bundle's model, one filter per node and the counters; ``handle`` one item at a time."""
+
+    def __init__(self, bundle: Bundle, settings: Settings = Settings()) -> None:
+        self.bundle = bundle
+        self.settings = settings
+        self.model = SurrogateModel(bundle)
+        self.cfg = filter_config(bundle, self.model, consider=settings.consider)
+        self.alarm_cfg = alarm_config(bundle.config, self.model.state_names, np.random.default_rng(settings.seed),
+                                      p_on=settings.p_on, p_off=settings.p_off)
+        self.budget_s = float(bundle.config["time_budget_s"] if settings.budget_s is None else settings.budget_s)
+        if self.budget_s <= 0:
+            raise ValueError(f"budget {self.budget_s} s must be > 0")
+        top = self.model.speed_domain[1]
+        self.min_speed = MIN_SPEED_FRAC * top if settings.min_speed_rad_s is None else settings.min_speed_rad_s
+        by = {i["name"]: i for i in bundle.config["inputs"]}
+        self.units = [by[s]["unit"] for s in self.model.state_names]
+        self.filters: dict[int, tuple[FilterState, AlarmState]] = {}
+        self.counters = Counters()
+        self.seq = SeqTracker()
+        self.health = NodeHealth()
+        self._update_s = 0.0  # running mean of an update's cost, s
+
+    def _filter(self, node: int) -> tuple[FilterState, AlarmState]:
+        if node not in self.filters:
+            self.filters[node] = (prior(self.bundle, self.model), AlarmState())
+        return self.filters[node]
+
+    def handle(self, rec: Received, decode_s: float = 0.0) -> dict | None:
+        """Process one received item; the estimate record of a frame with a 1X, else None."""
+        t0 = time.perf_counter()
+        c = self.counters
+        c.received += 1
+        item = rec.item
+        if isinstance(item, DecodeError):
+            c.decode_errors[item.kind.value] += 1
+            return None
+        self.seq.update(rec.node, item)
+        if isinstance(item, Status):
+            c.status_frames += 1
+            self.health.update(rec.node, item)
+            return None
+        c.frames += 1
+        flags: list[str] = []
+        onex: OneX | None = None
+        try:
+            if isinstance(item, AccelBlock):
+                onex = one_x(item)
+            elif isinstance(item, Summary1X):
+                disp, has_phase = summary_displacement_um(item)
+                onex = OneX(disp, float(item.speed_rad_s), "summary", has_phase)
+        except ValueError:
+            flags.append("no_1x")
+        t_spec = time.perf_counter()
+        z = None
+        if onex is not None:
+            flags += list(onex.flags)
+            if onex.speed_rad_s < self.min_speed:
+                flags.append("below_min_speed")
+            try:
+                z = self.model.measurement(onex)
+            except ValueError:
+                flags.append("missing_channel_or_phase")
+        if is_clipped(item):
+            flags.append("clipped")
+        if self.health.is_fault(rec.node):
+            flags.append("node_fault")
+        state, alarm = self._filter(rec.node)
+        diagnosed = not flags
+        result = None
+        if diagnosed:
+            ood = self.model.out_of_domain(z, onex.speed_rad_s)
+            elapsed = decode_s + (time.perf_counter() - t0)
+            late = elapsed + self._update_s > self.budget_s
+            flags += ood + (["over_budget"] if late else [])
+            t_f = time.perf_counter()
+            state, result = track(state, z, onex.speed_rad_s, self.model, self.cfg, predict_only=bool(ood or late))
+            if result.info is not None:
+                self._update_s += 0.1 * ((time.perf_counter() - t_f) - self._update_s)
+                if not result.info.updated:
+                    flags.append("outlier")
+                    c.outliers += 1
+                if result.info.clipped:
+                    flags.append("clipped_to_domain")
+            else:
+                c.predict_only += 1
+            c.diagnosed += 1
+        else:
+            for f in flags:
+                c.skipped[f] += 1
+        p = exceed_probability(state.x, state.P, self.model.low, self.model.high, self.alarm_cfg)
+        if diagnosed:
+            alarm = alarm_step(alarm, p, item.seq, self.alarm_cfg)
+        self.filters[rec.node] = (state, alarm)
+        t_end = time.perf_counter()
+        total_ms = 1e3 * (decode_s + t_end - t0)
+        if total_ms > 1e3 * self.budget_s:
+            c.over_budget += 1
+            if "over_budget" not in flags:
+                flags.append("over_budget")
+        c.latencies_ms.append(total_ms)
+        return self._record(rec, item, onex, z, state, result, p, alarm, diagnosed, flags,
+                            {"decode": 1e3 * decode_s, "spectrum": 1e3 * (t_spec - t0),
+                             "filter": 1e3 * (t_end - t_spec), "total": total_ms})
+
+    def _record(self, rec, item, onex, z, state, result, p, alarm, diagnosed, flags, latency) -> dict:
+        info = None if result is None else result.info
+        one_x_list = []
+        if onex is not None:
+            for ch, d in enumerate(onex.displacement_um):
+                one_x_list.append({"channel": ch, "amplitude_um": float(abs(d)),
+                                   "phase_deg": float(np.degrees(np.angle(d))) if onex.phase_referenced else None})
+        return {
+            "type": "estimate",
+            "node": rec.node,
+            "seq": item.seq,
+            "sensor_time_us": item.timestamp_us,
+            "wall_time": time.time(),
+            "speed_rad_s": None if onex is None else float(onex.speed_rad_s),
+            "method": None if onex is None else onex.method,
+            "one_x": one_x_list,
+            "measurement_um": None if z is None else [float(v) for v in z],
+            "prediction_um": None if result is None or result.h is None else [float(v) for v in result.h],
+            "parameters": parameter_summary(self.model.state_names, self.units, state.x, state.P,
+                                            self.model.low, self.model.high),
+            "p_exceed": p,
+            "threshold": self.alarm_cfg.threshold,
+            "alarm": "alarm" if alarm.active else "ok",
+            "diagnosed": diagnosed,
+            "updated": bool(info is not None and info.updated),
+            "nis": None if info is None else float(info.nis),
+            "latency_ms": latency,
+            "flags": flags,
+        }
+
+    def summary(self) -> dict:
+        """The run's counters as one JSON-able record (the last output line)."""
+        c = self.counters
+        return {
+            "type": "summary",
+            "received": c.received,
+            "frames": c.frames,
+            "diagnosed": c.diagnosed,
+            "predict_only": c.predict_only,
+            "skipped": dict(c.skipped),
+            "outliers": c.outliers,
+            "status_frames": c.status_frames,
+            "decode_errors": dict(c.decode_errors),
+            "lost": self.seq.lost,
+            "out_of_order": self.seq.out_of_order,
+            "dropped": c.dropped,
+            "reconnects": c.reconnects,
+            "over_budget": c.over_budget,
+            "budget_ms": 1e3 * self.budget_s,
+            **latency_percentiles(c.latencies_ms),
+        }
