@@ -29,6 +29,18 @@ window (N frames), it needs no tuning constant beyond N, and it tracks exactly w
 filter needs: when the truth moves (a lost blade fragment), the corrections grow and Q with
 them; when it stands still, Q falls back to the floor.
 
+Iterated update (Bell & Cathey, "The iterated Kalman filter update as a Gauss-Newton method",
+IEEE TAC 38(2), 1993): h is relinearised at the iterate x_i,
+
+    x_{i+1} = x^- + K_i (z - h(x_i) - H_i (x^- - x_i)),
+
+K_i from H_i, until the step is below ``tol`` standard deviations or ``max_iter`` is reached;
+the covariance uses the last linearisation; no iteration when the first step is within a
+quarter of the posterior standard deviation (steps are measured in it). ``max_iter = 1`` is the EKF update above. Why:
+one frame's 1X is far more precise than the prior (a few hundredths of a micrometre against
+micrometres), so a single linearisation at a distant prior mean can jump to a wrong point with
+a collapsed covariance; Gauss-Newton iterations land on the posterior mode instead.
+
 Gating: NIS = y^T S^-1 y beyond the chi-square quantile (m dof, ``gate_prob``) marks the frame an
 outlier: the state is not updated (predict-only), but its correction K y still enters the
 adaptation window, so a real step change inflates Q until it passes the gate.
@@ -43,6 +55,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -50,7 +63,8 @@ import numpy as np
 
 from .stats import chi2_ppf
 
-__all__ = ["FilterConfig", "FilterState", "StepInfo", "initial_state", "predict", "update", "adapt_q"]
+__all__ = ["FilterConfig", "FilterState", "StepInfo", "initial_state", "predict", "update", "iterated_update",
+           "adapt_q"]
 
 
 @dataclass(frozen=True)
@@ -73,8 +87,10 @@ class FilterConfig:
     """Chi-square probability of the outlier gate."""
 
     def gate(self, m: int) -> float:
-        """NIS above which an innovation of m components is an outlier."""
-        return _gate(self.gate_prob, m)
+        """NIS above which an innovation of m components is an outlier (inf when gating is off)."""
+        return math.inf if self.gate_prob >= 1.0 else _gate(self.gate_prob, m)
+
+
 
 
 @functools.lru_cache(maxsize=64)
@@ -143,16 +159,19 @@ def adapt_q(state: FilterState, dx: np.ndarray | None, cfg: FilterConfig) -> Fil
     return state._replace(Q=Q, window=window)
 
 
-def update(
-    state: FilterState,
-    z: np.ndarray,
-    h: np.ndarray,
-    H: np.ndarray,
-    Hc: np.ndarray,
-    R: np.ndarray,
-    cfg: FilterConfig,
-) -> tuple[FilterState, StepInfo]:
-    """Schmidt-Kalman update of the predicted ``state`` with z (m,) um, h (m,), H (m, n), Hc (m, p), R (m, m)."""
+class _Gain(NamedTuple):
+    x: np.ndarray
+    P: np.ndarray
+    C: np.ndarray
+    y: np.ndarray
+    S: np.ndarray
+    nis: float
+    loglik: float
+    clipped: bool
+
+
+def _schmidt(state: FilterState, z, h, H, Hc, R, cfg: FilterConfig) -> _Gain:
+    """The Schmidt-Kalman update equations of the module docstring (no gating, no adaptation)."""
     x, P, C = state.x, state.P, state.C
     n, p, m = x.size, C.shape[1], z.size
     y = z - h
@@ -165,10 +184,6 @@ def update(
     w = np.linalg.solve(L, y)
     nis = float(w @ w)
     loglik = -0.5 * (nis + 2.0 * float(np.log(np.diag(L)).sum()) + m * math.log(2.0 * math.pi))
-    dx = K @ y
-    if nis > cfg.gate(m):
-        state = adapt_q(state, dx, cfg)
-        return state, StepInfo(y, S, nis, loglik, False, False)
     # Joseph form on the augmented covariance [[P, C], [C^T, P_cc]] with gain [K; 0]
     P_aug = np.block([[P, C], [C.T, cfg.P_cc]])
     KH = np.zeros((n + p, n + p))
@@ -176,10 +191,64 @@ def update(
     A = np.eye(n + p) - KH
     P_aug = A @ P_aug @ A.T
     P_aug[:n, :n] += K @ R @ K.T
-    P_new = 0.5 * (P_aug[:n, :n] + P_aug[:n, :n].T)
-    x_new = x + dx
+    x_new = x + K @ y
     clipped = bool(np.any(x_new < cfg.low) or np.any(x_new > cfg.high))
-    x_new = np.clip(x_new, cfg.low, cfg.high)
-    state = state._replace(x=x_new, P=P_new, C=P_aug[:n, n:].copy())
-    state = adapt_q(state, dx, cfg)
-    return state, StepInfo(y, S, nis, loglik, True, clipped)
+    return _Gain(np.clip(x_new, cfg.low, cfg.high), 0.5 * (P_aug[:n, :n] + P_aug[:n, :n].T),
+                 P_aug[:n, n:].copy(), y, S, nis, loglik, clipped)
+
+
+def update(
+    state: FilterState,
+    z: np.ndarray,
+    h: np.ndarray,
+    H: np.ndarray,
+    Hc: np.ndarray,
+    R: np.ndarray,
+    cfg: FilterConfig,
+) -> tuple[FilterState, StepInfo]:
+    """Schmidt-Kalman update of the predicted ``state`` with z (m,) um, h (m,), H (m, n), Hc (m, p), R (m, m)."""
+    g = _schmidt(state, z, h, H, Hc, R, cfg)
+    dx = g.x - state.x
+    if g.nis > cfg.gate(z.size):
+        return adapt_q(state, dx, cfg), StepInfo(g.y, g.S, g.nis, g.loglik, False, False)
+    new = adapt_q(state._replace(x=g.x, P=g.P, C=g.C), dx, cfg)
+    return new, StepInfo(g.y, g.S, g.nis, g.loglik, True, g.clipped)
+
+
+def iterated_update(
+    state: FilterState,
+    z: np.ndarray,
+    evaluate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
+    sensor_var: float,
+    cfg: FilterConfig,
+    *,
+    max_iter: int = 5,
+    tol: float = 1e-2,
+) -> tuple[FilterState, StepInfo, int]:
+    """Iterated Schmidt-Kalman update; ``evaluate(x) -> (h, H, Hc, var)``. Returns (state, info, iterations).
+
+    The gate and the y, S, NIS reported are those of the first linearisation, at the predicted
+    mean, so an outlier is judged exactly as by :func:`update`; the window gets one correction.
+    """
+    x_bar = state.x
+    h, H, Hc, var = evaluate(x_bar)
+    g = _schmidt(state, z, h, H, Hc, np.diag(sensor_var + var), cfg)
+    first = g
+    if g.nis > cfg.gate(z.size):
+        return adapt_q(state, g.x - x_bar, cfg), StepInfo(g.y, g.S, g.nis, g.loglik, False, False), 1
+    std = np.sqrt(np.clip(np.diag(g.P), 1e-300, None))
+    it = 1
+    # a first step within a quarter of the posterior's standard deviation barely leaves the point
+    # of linearisation: relinearising would change it by far less than its own uncertainty
+    if float(np.max(np.abs(g.x - x_bar) / std)) < 0.25:
+        max_iter = 1
+    while it < max_iter:
+        x_i = g.x
+        h, H, Hc, var = evaluate(x_i)
+        it += 1
+        # linearised at x_i: the innovation about x^- is z - h(x_i) - H_i (x^- - x_i)
+        g = _schmidt(state, z, h + H @ (x_bar - x_i), H, Hc, np.diag(sensor_var + var), cfg)
+        if float(np.max(np.abs(g.x - x_i) / std)) < tol:
+            break
+    new = adapt_q(state._replace(x=g.x, P=g.P, C=g.C), g.x - x_bar, cfg)
+    return new, StepInfo(first.y, first.S, first.nis, first.loglik, True, g.clipped or first.clipped), it

@@ -9,6 +9,11 @@ is ambiguous, or it lacks the channels/phase the bundle's outputs need. It is **
 (the covariance grows, the mean stays) when its speed or 1X lies outside the surrogate's
 training domain, or when finishing the update would overrun the time budget (the update's
 cost is predicted from a running mean of past updates). One filter per node.
+
+Until a node's filter has accepted ``settle_frames`` updates in a row its records carry the
+flag ``acquiring`` and the alarm is held: from the broad prior, one frame of two amplitudes
+can have more than one (magnitude, location) solution, and the first fix may be a wrong one
+that the gate and the adaptation then correct within a few frames.
 """
 
 from __future__ import annotations
@@ -49,6 +54,8 @@ class Settings:
     p_off: float = 0.5
     seed: int = 0
     """Seed of the alarm's fixed draws (multi-plane bundles only)."""
+    settle_frames: int = 5
+    """Accepted updates in a row before a node's estimate counts as acquired."""
 
 
 @dataclass
@@ -94,15 +101,15 @@ class Pipeline:
         self.min_speed = MIN_SPEED_FRAC * top if settings.min_speed_rad_s is None else settings.min_speed_rad_s
         by = {i["name"]: i for i in bundle.config["inputs"]}
         self.units = [by[s]["unit"] for s in self.model.state_names]
-        self.filters: dict[int, tuple[FilterState, AlarmState]] = {}
+        self.filters: dict[int, tuple[FilterState, AlarmState, int]] = {}
         self.counters = Counters()
         self.seq = SeqTracker()
         self.health = NodeHealth()
         self._update_s = 0.0  # running mean of an update's cost, s
 
-    def _filter(self, node: int) -> tuple[FilterState, AlarmState]:
+    def _filter(self, node: int) -> tuple[FilterState, AlarmState, int]:
         if node not in self.filters:
-            self.filters[node] = (prior(self.bundle, self.model), AlarmState())
+            self.filters[node] = (prior(self.bundle, self.model), AlarmState(), 0)
         return self.filters[node]
 
     def handle(self, rec: Received, decode_s: float = 0.0) -> dict | None:
@@ -144,7 +151,7 @@ class Pipeline:
             flags.append("clipped")
         if self.health.is_fault(rec.node):
             flags.append("node_fault")
-        state, alarm = self._filter(rec.node)
+        state, alarm, streak = self._filter(rec.node)
         diagnosed = not flags
         result = None
         if diagnosed:
@@ -156,6 +163,7 @@ class Pipeline:
             state, result = track(state, z, onex.speed_rad_s, self.model, self.cfg, predict_only=bool(ood or late))
             if result.info is not None:
                 self._update_s += 0.1 * ((time.perf_counter() - t_f) - self._update_s)
+                streak = streak + 1 if result.info.updated else 0
                 if not result.info.updated:
                     flags.append("outlier")
                     c.outliers += 1
@@ -168,9 +176,11 @@ class Pipeline:
             for f in flags:
                 c.skipped[f] += 1
         p = exceed_probability(state.x, state.P, self.model.low, self.model.high, self.alarm_cfg)
-        if diagnosed:
+        if streak < self.settings.settle_frames:
+            flags.append("acquiring")
+        elif diagnosed:
             alarm = alarm_step(alarm, p, item.seq, self.alarm_cfg)
-        self.filters[rec.node] = (state, alarm)
+        self.filters[rec.node] = (state, alarm, streak)
         t_end = time.perf_counter()
         total_ms = 1e3 * (decode_s + t_end - t0)
         if total_ms > 1e3 * self.budget_s:

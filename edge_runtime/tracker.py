@@ -13,10 +13,13 @@ from typing import NamedTuple
 import numpy as np
 
 from .bundle import Bundle
-from .ekf import FilterConfig, FilterState, StepInfo, initial_state, predict, update
+from .ekf import FilterConfig, FilterState, StepInfo, initial_state, iterated_update, predict
 from .surrogate import SurrogateModel
 
-__all__ = ["filter_config", "prior", "track", "TrackResult"]
+__all__ = ["filter_config", "prior", "track", "TrackResult", "MAX_ITER"]
+
+MAX_ITER = 5
+"""Most linearisations per update (iterated EKF)."""
 
 
 class TrackResult(NamedTuple):
@@ -26,6 +29,8 @@ class TrackResult(NamedTuple):
     """Update diagnostics; None for a predict-only frame."""
     h: np.ndarray | None
     """(m,) prediction at the predicted state, um; None for a predict-only frame."""
+    iterations: int
+    """Linearisations (ONNX calls) the update used; 0 for a predict-only frame."""
 
 
 def filter_config(
@@ -66,12 +71,22 @@ def track(
     cfg: FilterConfig,
     *,
     predict_only: bool = False,
+    max_iter: int = MAX_ITER,
 ) -> tuple[FilterState, TrackResult]:
-    """Predict, then (unless ``predict_only`` or z is None) update with z (m,) um at speed rad/s."""
+    """Predict, then (unless ``predict_only`` or z is None) update with z (m,) um at speed rad/s.
+
+    The update is the iterated one (ekf.iterated_update, ``max_iter`` 1: the plain EKF update).
+    """
     state = predict(state)
     if predict_only or z is None:
-        return state, TrackResult(None, None)
-    ev = model.evaluate(state.x, speed_rad_s)
-    R = np.diag(cfg.sensor_var + ev.var)
-    state, info = update(state, z, ev.h, ev.H, ev.Hc, R, cfg)
-    return state, TrackResult(info, ev.h)
+        return state, TrackResult(None, None, 0)
+    first: list[np.ndarray] = []
+
+    def evaluate(x: np.ndarray):
+        ev = model.evaluate(x, speed_rad_s)
+        if not first:
+            first.append(ev.h)
+        return ev.h, ev.H, ev.Hc, ev.var
+
+    state, info, iters = iterated_update(state, z, evaluate, cfg.sensor_var, cfg, max_iter=max_iter)
+    return state, TrackResult(info, first[0], iters)

@@ -1,0 +1,177 @@
+"""edge-diag end to end: replay file, loop://, a pseudo-terminal, python-can's virtual bus; output schema."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+from edge_signals import blocks_for_truth
+
+from edge_runtime import cli
+from edge_runtime.bundle import load_bundle
+from edge_runtime.sink import load_output_schema
+from edge_runtime.surrogate import SurrogateModel
+from edge_runtime.transport import SerialLink
+from firmware_protocol import Health, Status, Summary1X, encode_wire, frame_to_can
+
+ROOT = Path(__file__).resolve().parents[2]
+TRUTH = np.array([3e-4, 0.9])
+
+
+@pytest.fixture(scope="module")
+def model():
+    return SurrogateModel(load_bundle())
+
+
+@pytest.fixture(scope="module")
+def blocks(model):
+    return blocks_for_truth(model, TRUTH, 25, np.random.default_rng(4))
+
+
+def _lines(path: Path) -> list[dict]:
+    text = path.read_text()
+    assert text.endswith("\n")
+    return [json.loads(line) for line in text.splitlines()]
+
+
+def _check(lines: list[dict], frames: int) -> dict:
+    validator = jsonschema.Draft202012Validator(load_output_schema())
+    for line in lines:
+        validator.validate(line)
+    summary = lines[-1]
+    assert summary["type"] == "summary" and summary["frames"] == frames
+    est = [r for r in lines if r["type"] == "estimate"]
+    assert len(est) == frames
+    last = est[-1]["parameters"]["magnitude"]
+    assert last["lo95"] <= TRUTH[0] <= last["hi95"], last
+    return summary
+
+
+def test_schema_rejects_a_broken_line(tmp_path, blocks):
+    f = tmp_path / "wire.bin"
+    f.write_bytes(b"".join(encode_wire(b) for b in blocks[:3]))
+    out = tmp_path / "out.jsonl"
+    assert cli.main(["--replay", str(f), "--output", str(out)]) == 0
+    line = _lines(out)[0]
+    del line["p_exceed"]
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(line, load_output_schema())
+
+
+def test_replay_file_with_errors_status_and_a_gap(tmp_path, blocks):
+    wire = bytearray(b"\x00")
+    for i, b in enumerate(blocks):
+        if i == 5:
+            continue  # lost on the way: a gap in seq
+        w = bytearray(encode_wire(b))
+        if i == 10:
+            w[len(w) // 2] ^= 0x01  # a bit flip: CRC error, never diagnosed
+        wire += w
+        if i % 5 == 0:
+            wire += encode_wire(Status(i // 5, b.timestamp_us, Health.OK))
+    f = tmp_path / "wire.bin"
+    f.write_bytes(bytes(wire))
+    out = tmp_path / "out.jsonl"
+    assert cli.main(["--replay", str(f), "--output", str(out), "--fsync-interval", "0"]) == 0
+    s = _check(_lines(out), frames=len(blocks) - 2)
+    # lost: blocks 5 and 10 (CRC error), and status 1 (sent with block 5)
+    assert s["decode_errors"] == {"bad_crc": 1} and s["lost"] == 3 and s["status_frames"] == 4
+    assert s["exit_reason"] == "end_of_replay"
+
+
+def test_missing_port_and_bad_bundle_exit_codes(tmp_path):
+    assert cli.main(["--port", "/dev/does-not-exist"]) == 3
+    assert cli.main(["--replay", str(tmp_path / "none.bin")]) == 3
+    assert cli.main(["--replay", "x", "--bundle", str(tmp_path)]) == 4
+    with pytest.raises(SystemExit) as exc:
+        cli.main([])
+    assert exc.value.code == 2
+
+
+def test_loop_url(tmp_path, blocks):
+    link = SerialLink("loop://")
+    link.open()
+    # loop:// holds only 4 kB: write from a thread while edge-diag reads its other end
+    writer = threading.Thread(target=lambda: [link.write(encode_wire(b)) for b in blocks[:10]], daemon=True)
+    writer.start()
+    out = tmp_path / "out.jsonl"
+    rc = cli.main(["--port", "loop://", "--output", str(out), "--max-frames", "10"], link=link)
+    writer.join(timeout=10)
+    assert rc == 0
+    s = _check(_lines(out), frames=10)
+    assert s["exit_reason"] == "max_frames"
+
+
+def test_pseudo_terminal_in_a_separate_process(tmp_path, blocks):
+    master, slave = os.openpty()
+    port = os.ttyname(slave)
+    out = tmp_path / "out.jsonl"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-m", "edge_runtime.cli", "--port", port, "--output", str(out),
+                             "--live"], stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        time.sleep(1.5)  # let it open the port
+        for b in blocks[:12]:
+            os.write(master, encode_wire(b))
+            time.sleep(0.02)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and (not out.exists() or len(out.read_text().splitlines()) < 12):
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        os.close(master)
+        os.close(slave)
+    assert proc.returncode == 0, err
+    s = _check(_lines(out), frames=12)
+    assert s["exit_reason"] == "SIGINT"
+    assert "summary" in err and "magnitude" in err  # the summary and the live lines on stderr
+
+
+def test_python_can_virtual_bus_with_1x_summaries(tmp_path, model):
+    import can
+
+    rng = np.random.default_rng(9)
+    out = tmp_path / "out.jsonl"
+    channel = f"edge-test-{os.getpid()}"
+    runners = []
+    result = {}
+
+    def run():
+        result["rc"] = cli.main(["--can-interface", "virtual", "--can-channel", channel, "--output", str(out),
+                                 "--max-frames", "20"], runner_hook=runners.append)
+
+    t = threading.Thread(target=run)
+    t.start()
+    try:
+        time.sleep(1.0)
+        with can.Bus(interface="virtual", channel=channel) as bus:
+            for k in range(20):
+                w = rng.uniform(1000, 3500)
+                amp_um, _ = model.predict(TRUTH, w)
+                amp_acc = amp_um * 1e-6 * w**2 + rng.normal(0, 1e-3, 2)
+                s = Summary1X(k, k * 800_000, amp_acc, rng.uniform(0, 6, 2), w)
+                for m in frame_to_can(s, node_id=2):
+                    bus.send(can.Message(arbitration_id=m.arbitration_id, data=m.data, is_extended_id=False))
+                time.sleep(0.005)
+            t.join(timeout=30)
+    finally:
+        if t.is_alive():
+            runners[0].stop()
+            t.join()
+    assert result["rc"] == 0
+    lines = _lines(out)
+    s = _check(lines, frames=20)
+    assert {r["node"] for r in lines if r["type"] == "estimate"} == {2}
+    assert s["decode_errors"] == {}
