@@ -1,0 +1,254 @@
+"""Adaptive Schmidt-Kalman EKF over the bundle's fault parameters: (state, info) = step(state, ...).
+
+Model (random walk, per frame k):
+
+    x_k = x_{k-1} + w_k,        w_k ~ N(0, Q_k)
+    z_k = h(x_k, c, omega_k) + v_k,   v_k ~ N(0, R_k),  R_k = diag(sigma_s^2 + sigma_BVS^2(x_k))
+
+with c the consider parameters (the clearances' posterior N(c_bar, P_cc) from the bundle): a
+Schmidt-Kalman ("consider") filter (Schmidt 1966; Simon, *Optimal State Estimation*, 2006,
+sec. 7.5) keeps the cross-covariance C = cov(x, c) and the fixed P_cc, never updates c, and
+so carries their uncertainty into every gain and covariance, including its correlation
+from frame to frame, which a white term H_c P_cc H_c^T added to R would ignore.
+
+Update (H = dh/dx, H_c = dh/dc at the predicted state, y = z - h(x^-)):
+
+    S   = H P^- H^T + H C H_c^T + H_c C^T H^T + H_c P_cc H_c^T + R
+    K   = (P^- H^T + C H_c^T) S^-1                  (solved by Cholesky, no inverse)
+    x^+ = x^- + K y
+    [P^+ C^+; C^+T P_cc] = A P_aug A^T + [K; 0] R [K; 0]^T,   A = I - [K; 0] [H  H_c]
+
+the Joseph form on the augmented covariance, valid for the consider gain [K; 0] that is not
+the optimal gain of the augmented system. With P_cc = 0 it is the textbook EKF update.
+
+Process noise adaptation: innovation-based covariance matching over a sliding window
+(Mohamed & Schwarz, "Adaptive Kalman filtering for INS/GPS", J. Geodesy 73, 193-203, 1999,
+eq. 29): Q_k = (1/N) sum_{j in window} dx_j dx_j^T with dx_j = K_j y_j, its diagonal floored
+at the bundle's process-noise floor. Chosen because the bundle's adaptation settings name a
+window (N frames), it needs no tuning constant beyond N, and it tracks exactly what the
+filter needs: when the truth moves (a lost blade fragment), the corrections grow and Q with
+them; when it stands still, Q falls back to the floor.
+
+Iterated update (Bell & Cathey, "The iterated Kalman filter update as a Gauss-Newton method",
+IEEE TAC 38(2), 1993): h is relinearised at the iterate x_i,
+
+    x_{i+1} = x^- + K_i (z - h(x_i) - H_i (x^- - x_i)),
+
+K_i from H_i, until the step is below ``tol`` standard deviations or ``max_iter`` is reached;
+the covariance uses the last linearisation; no iteration when the first step is within a
+quarter of the posterior standard deviation (steps are measured in it). ``max_iter = 1`` is the EKF update above. Why:
+one frame's 1X is far more precise than the prior (a few hundredths of a micrometre against
+micrometres), so a single linearisation at a distant prior mean can jump to a wrong point with
+a collapsed covariance; Gauss-Newton iterations land on the posterior mode instead.
+
+Gating: NIS = y^T S^-1 y beyond the chi-square quantile (m dof, ``gate_prob``) marks the frame an
+outlier: the state is not updated (predict-only), but its correction K y still enters the
+adaptation window, so a real step change inflates Q until it passes the gate.
+
+Constraints: after the update the mean is clipped into the training domain [low, high] of each
+state input (estimate projection with W = I, Simon 2010 "Kalman filtering with state
+constraints: a survey", IET CTA 4(8)); the covariance is left as it is. A non-negative
+magnitude is the case low = 0.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from .stats import chi2_ppf
+
+__all__ = ["FilterConfig", "FilterState", "StepInfo", "initial_state", "predict", "update", "iterated_update",
+           "adapt_q"]
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Fixed settings of one filter (arrays are not modified)."""
+
+    low: np.ndarray
+    """(n,) lower bound of each state, its unit."""
+    high: np.ndarray
+    """(n,) upper bound of each state, its unit."""
+    q_floor: np.ndarray
+    """(n,) process-noise variance floor per frame, unit^2."""
+    P_cc: np.ndarray
+    """(p, p) covariance of the consider parameters, their unit^2 (zeros to ignore them)."""
+    sensor_var: float
+    """Sensor noise variance, um^2."""
+    window: int = 20
+    """Frames in the adaptation window (0: Q stays at the floor, the non-adaptive filter)."""
+    gate_prob: float = 0.999
+    """Chi-square probability of the outlier gate."""
+
+    def gate(self, m: int) -> float:
+        """NIS above which an innovation of m components is an outlier (inf when gating is off)."""
+        return math.inf if self.gate_prob >= 1.0 else _gate(self.gate_prob, m)
+
+
+
+
+@functools.lru_cache(maxsize=64)
+def _gate(prob: float, m: int) -> float:
+    return chi2_ppf(prob, m)
+
+
+class FilterState(NamedTuple):
+    """Filter state after frame k. Arrays are never modified in place."""
+
+    x: np.ndarray
+    """(n,) state mean, the bundle inputs' units."""
+    P: np.ndarray
+    """(n, n) state covariance."""
+    C: np.ndarray
+    """(n, p) cross-covariance of state and consider parameters."""
+    Q: np.ndarray
+    """(n, n) process noise the next predict adds."""
+    window: tuple[np.ndarray, ...]
+    """The last <= N corrections' outer products dx dx^T, (n, n) each."""
+    k: int
+    """Frames processed."""
+
+
+class StepInfo(NamedTuple):
+    """Diagnostics of one update."""
+
+    y: np.ndarray
+    """(m,) innovation, um."""
+    S: np.ndarray
+    """(m, m) innovation covariance, um^2."""
+    nis: float
+    """Normalised innovation squared y^T S^-1 y."""
+    log_likelihood: float
+    """log N(y; 0, S)."""
+    updated: bool
+    """False when the frame was gated as an outlier (state not updated)."""
+    clipped: bool
+    """True when the mean was clipped into the domain."""
+
+
+def initial_state(x0: np.ndarray, P0: np.ndarray, p: int, q_floor: np.ndarray) -> FilterState:
+    """The prior: mean x0 (n,), covariance P0 (n, n), no correlation with the p consider parameters."""
+    x0, P0 = np.asarray(x0, dtype=float), np.asarray(P0, dtype=float)
+    n = x0.size
+    if P0.shape != (n, n):
+        raise ValueError(f"P0 has shape {P0.shape}, the state has {n} components")
+    return FilterState(x0, P0, np.zeros((n, p)), np.diag(np.asarray(q_floor, dtype=float)), (), 0)
+
+
+def predict(state: FilterState) -> FilterState:
+    """Random walk: x^- = x, P^- = P + Q, C^- = C (the consider parameters are constant)."""
+    return state._replace(P=state.P + state.Q, k=state.k + 1)
+
+
+def adapt_q(state: FilterState, dx: np.ndarray | None, cfg: FilterConfig) -> FilterState:
+    """Append dx dx^T (if any) to the window and set Q = mean(window), diagonal floored (Mohamed & Schwarz)."""
+    if cfg.window <= 0:
+        return state._replace(Q=np.diag(cfg.q_floor))
+    window = state.window
+    if dx is not None:
+        window = (*window, np.outer(dx, dx))[-cfg.window :]
+    Q = sum(window) / len(window) if window else np.zeros_like(state.P)
+    Q = np.array(Q, dtype=float)
+    np.fill_diagonal(Q, np.maximum(np.diag(Q), cfg.q_floor))
+    return state._replace(Q=Q, window=window)
+
+
+class _Gain(NamedTuple):
+    x: np.ndarray
+    P: np.ndarray
+    C: np.ndarray
+    y: np.ndarray
+    S: np.ndarray
+    nis: float
+    loglik: float
+    clipped: bool
+
+
+def _schmidt(state: FilterState, z, h, H, Hc, R, cfg: FilterConfig) -> _Gain:
+    """The Schmidt-Kalman update equations of the module docstring (no gating, no adaptation)."""
+    x, P, C = state.x, state.P, state.C
+    n, p, m = x.size, C.shape[1], z.size
+    y = z - h
+    PHt = P @ H.T + C @ Hc.T  # (n, m): cov(x, z)
+    S = H @ PHt + Hc @ (C.T @ H.T) + Hc @ cfg.P_cc @ Hc.T + R
+    S = 0.5 * (S + S.T)
+    L = np.linalg.cholesky(S)
+    # K = PHt S^-1 via two triangular solves on S = L L^T
+    K = np.linalg.solve(L.T, np.linalg.solve(L, PHt.T)).T
+    w = np.linalg.solve(L, y)
+    nis = float(w @ w)
+    loglik = -0.5 * (nis + 2.0 * float(np.log(np.diag(L)).sum()) + m * math.log(2.0 * math.pi))
+    # Joseph form on the augmented covariance [[P, C], [C^T, P_cc]] with gain [K; 0]
+    P_aug = np.block([[P, C], [C.T, cfg.P_cc]])
+    KH = np.zeros((n + p, n + p))
+    KH[:n] = K @ np.hstack([H, Hc])
+    A = np.eye(n + p) - KH
+    P_aug = A @ P_aug @ A.T
+    P_aug[:n, :n] += K @ R @ K.T
+    x_new = x + K @ y
+    clipped = bool(np.any(x_new < cfg.low) or np.any(x_new > cfg.high))
+    return _Gain(np.clip(x_new, cfg.low, cfg.high), 0.5 * (P_aug[:n, :n] + P_aug[:n, :n].T),
+                 P_aug[:n, n:].copy(), y, S, nis, loglik, clipped)
+
+
+def update(
+    state: FilterState,
+    z: np.ndarray,
+    h: np.ndarray,
+    H: np.ndarray,
+    Hc: np.ndarray,
+    R: np.ndarray,
+    cfg: FilterConfig,
+) -> tuple[FilterState, StepInfo]:
+    """Schmidt-Kalman update of the predicted ``state`` with z (m,) um, h (m,), H (m, n), Hc (m, p), R (m, m)."""
+    g = _schmidt(state, z, h, H, Hc, R, cfg)
+    dx = g.x - state.x
+    if g.nis > cfg.gate(z.size):
+        return adapt_q(state, dx, cfg), StepInfo(g.y, g.S, g.nis, g.loglik, False, False)
+    new = adapt_q(state._replace(x=g.x, P=g.P, C=g.C), dx, cfg)
+    return new, StepInfo(g.y, g.S, g.nis, g.loglik, True, g.clipped)
+
+
+def iterated_update(
+    state: FilterState,
+    z: np.ndarray,
+    evaluate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
+    sensor_var: float,
+    cfg: FilterConfig,
+    *,
+    max_iter: int = 5,
+    tol: float = 1e-2,
+) -> tuple[FilterState, StepInfo, int]:
+    """Iterated Schmidt-Kalman update; ``evaluate(x) -> (h, H, Hc, var)``. Returns (state, info, iterations).
+
+    The gate and the y, S, NIS reported are those of the first linearisation, at the predicted
+    mean, so an outlier is judged exactly as by :func:`update`; the window gets one correction.
+    """
+    x_bar = state.x
+    h, H, Hc, var = evaluate(x_bar)
+    g = _schmidt(state, z, h, H, Hc, np.diag(sensor_var + var), cfg)
+    first = g
+    if g.nis > cfg.gate(z.size):
+        return adapt_q(state, g.x - x_bar, cfg), StepInfo(g.y, g.S, g.nis, g.loglik, False, False), 1
+    std = np.sqrt(np.clip(np.diag(g.P), 1e-300, None))
+    it = 1
+    # a first step within a quarter of the posterior's standard deviation barely leaves the point
+    # of linearisation: relinearising would change it by far less than its own uncertainty
+    if float(np.max(np.abs(g.x - x_bar) / std)) < 0.25:
+        max_iter = 1
+    while it < max_iter:
+        x_i = g.x
+        h, H, Hc, var = evaluate(x_i)
+        it += 1
+        # linearised at x_i: the innovation about x^- is z - h(x_i) - H_i (x^- - x_i)
+        g = _schmidt(state, z, h + H @ (x_bar - x_i), H, Hc, np.diag(sensor_var + var), cfg)
+        if float(np.max(np.abs(g.x - x_i) / std)) < tol:
+            break
+    new = adapt_q(state._replace(x=g.x, P=g.P, C=g.C), g.x - x_bar, cfg)
+    return new, StepInfo(first.y, first.S, first.nis, first.loglik, True, g.clipped or first.clipped), it
