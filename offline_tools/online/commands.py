@@ -1,23 +1,79 @@
-"""Online-stage commands: the simulated sensor is its own console script (``sim-sensor``,
-``offline_tools.online.sim_sensor:main``); this stage adds no ``offline-tools`` sub-command or
-benchmark yet."""
+"""Online-stage commands: `demo`, `experiment-online` and `bench online`.
+
+The simulated sensor is its own console script (``sim-sensor``, ``offline_tools.online.sim_sensor:main``).
+"""
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 __all__ = ["add_commands", "add_bench_args", "BENCHMARKS", "run_bench"]
 
-BENCHMARKS: dict[str, str] = {}
+BENCHMARKS = {"online": "EKF vs DRAM per segment, Monte Carlo coverage, speed-up"}
 
 
 def add_commands(sub) -> None:
-    """No `offline-tools` sub-command yet."""
+    """`demo` and `experiment-online`."""
+    d = sub.add_parser("demo", help="simulated sensor on a pty -> edge-diag live, ~1 min: does the alarm fire at "
+                                    "the right time? (writes a tracking plot)")
+    d.add_argument("--scenario", default="step", help="scenario (default: the shipped step increase)")
+    d.add_argument("--speed-factor", type=float, default=1.0, help="sensor seconds per wall second (default 1)")
+    d.add_argument("--out", default="runs/demo", help="directory for the JSON lines, summary and plot "
+                                                      "(default runs/demo)")
+    d.set_defaults(func=_cmd_demo)
+    p = sub.add_parser("experiment-online", help="the seed's Chapter 6: edge EKF vs static DRAM per segment, "
+                                                 "Monte Carlo coverage, figures")
+    _experiment_args(p)
+    p.add_argument("--out", default="docs/online", help="directory for results.json and the figures "
+                                                        "(default docs/online)")
+    p.set_defaults(func=_cmd_experiment)
+
+
+def _experiment_args(p: argparse.ArgumentParser, *, prefix: str = "") -> None:
+    p.add_argument(f"--{prefix}scenario", default="segments", help="scenario with segments of constant imbalance "
+                                                                  "(default: the shipped 'segments')")
+    p.add_argument(f"--{prefix}seeds", type=int, default=50, help="noise seeds of the coverage Monte Carlo (50)")
+    p.add_argument(f"--{prefix}chains", type=int, default=4, help="DRAM chains (4)")
+    p.add_argument(f"--{prefix}dram-burn", type=int, default=2000, help="DRAM burn-in iterations (2000)")
+    p.add_argument(f"--{prefix}dram-keep", type=int, default=4000, help="DRAM kept iterations per chain (4000)")
+    p.add_argument(f"--{prefix}bundle", default=None, help="bundle directory (default: the default bundle)")
 
 
 def add_bench_args(b: argparse.ArgumentParser) -> None:
-    """No benchmark flags yet."""
+    """Flags of `bench online` (prefixed, the bench parser is shared)."""
+    _experiment_args(b, prefix="online-")
+
+
+def _settings(args: argparse.Namespace, prefix: str = "") -> dict:
+    g = lambda k: getattr(args, prefix + k)  # noqa: E731
+    return {"scenario": g("scenario"), "seeds": g("seeds"), "chains": g("chains"), "dram_burn": g("dram_burn"),
+            "dram_keep": g("dram_keep"), "bundle": g("bundle")}
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from ..common import emit_json
+    from .demo import run_demo
+
+    summary = run_demo(Path(args.out), args.scenario, args.speed_factor)
+    emit_json({k: summary[k] for k in ("ok", "text", "crossing_t_s", "alarm_t_s", "plot", "estimates_file")})
+    return 0 if summary["ok"] else 1
+
+
+def _cmd_experiment(args: argparse.Namespace) -> int:
+    from ..common import emit_json
+    from .experiment import run_experiment
+
+    result = run_experiment(**_settings(args), out=Path(args.out))
+    emit_json(result["benchmark"])
+    return 0
 
 
 def run_bench(args: argparse.Namespace) -> int:
-    raise ValueError(f"the online stage has no benchmark {args.what!r}")
+    """`offline-tools bench online`: the experiment without figures; JSON with the issue's keys on the last line."""
+    from ..common import emit_json
+    from .experiment import run_experiment
+
+    result = run_experiment(**_settings(args, "online_"), out=None)
+    emit_json(result["benchmark"])
+    return 0
