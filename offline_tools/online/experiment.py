@@ -76,8 +76,8 @@ def run_experiment(scenario: str = "segments", seeds: int = 50, chains: int = 4,
         "wall_s": time.perf_counter() - t_start,
     }
     result = {
-        "settings": {"scenario": sc.source, "seeds": seeds, "chains": chains, "dram_burn": dram_burn,
-                     "dram_keep": dram_keep, "bundle": str(b.path)},
+        "settings": {"scenario": Path(sc.source).name, "seeds": seeds, "chains": chains, "dram_burn": dram_burn,
+                     "dram_keep": dram_keep, "bundle": b.path.name},
         "machine": {"python": sys.version.split()[0], "platform": platform.platform(), "cpus": os.cpu_count()},
         "segments": segments, "coverage": cov, "benchmark": bench,
     }

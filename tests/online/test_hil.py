@@ -119,3 +119,14 @@ def test_kill_9_leaves_only_complete_lines(tmp_path):
     lines = read_lines(out)
     assert len(lines) > before.count(b"\n") and all(r["type"] == "estimate" for r in lines)
     assert all(json.dumps(r) for r in lines)
+
+
+def test_demo_accelerated(tmp_path):
+    """The README's main command (offline-tools demo), at 30x real time."""
+    from offline_tools.online.demo import run_demo
+
+    summary = run_demo(tmp_path / "demo", "step", 30.0)
+    assert summary["ok"], summary["text"]
+    assert 30.0 <= summary["crossing_t_s"] < summary["alarm_t_s"] <= summary["crossing_t_s"] + 12.0
+    assert (tmp_path / "demo" / "tracking.png").stat().st_size > 10_000
+    assert summary["edge_summary"]["frames"] == summary["sensor"]["block"] == 75
