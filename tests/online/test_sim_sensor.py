@@ -67,3 +67,24 @@ def test_existing_replay_file_is_not_overwritten(tmp_path, capsys):
     f.write_bytes(b"keep")
     assert sim_sensor.main(["constant", "--out", f"replay:{f}"]) == 2
     assert f.read_bytes() == b"keep" and "exists" in capsys.readouterr().err
+
+
+def test_summaries_on_python_can_virtual(capsys):
+    """can:virtual:CH in one process: the classic-CAN trains reassemble into the frames the node sent."""
+    can = pytest.importorskip("can")
+    from firmware_protocol import ClassicCanAssembler, Summary1X
+
+    reader = can.Bus(interface="virtual", channel="sim-sensor-test")
+    try:
+        code, lines = _run(capsys, "can_constant", "--out", "can:virtual:sim-sensor-test", "--fast",
+                           "--duration", "6")
+        asm, frames = ClassicCanAssembler(), []
+        while (msg := reader.recv(timeout=0.1)) is not None:
+            frames += asm.feed(msg.arbitration_id, bytes(msg.data))
+    finally:
+        reader.shutdown()
+    assert code == 0
+    sent = lines[-1]["sent"]
+    summaries = [f.frame for f in frames if isinstance(f.frame, Summary1X)]
+    assert len(summaries) == sent["summary"] == 7 and len(frames) == sent["summary"] + sent["status"]
+    assert [s.seq for s in summaries] == list(range(7)) and all(s.speed_rad_s > 2800 for s in summaries)
