@@ -112,8 +112,16 @@ class Pipeline:
             self.filters[node] = (prior(self.bundle, self.model), AlarmState(), 0)
         return self.filters[node]
 
-    def handle(self, rec: Received, decode_s: float = 0.0) -> dict | None:
-        """Process one received item; the estimate record of a frame with a 1X, else None."""
+    def observe(self, rec: Received) -> None:
+        """Count seq gaps of a frame as it comes off the link (before any queue, so drops are not losses)."""
+        if not isinstance(rec.item, DecodeError):
+            self.seq.update(rec.node, rec.item)
+
+    def handle(self, rec: Received, decode_s: float = 0.0, *, observed: bool = False) -> dict | None:
+        """Process one received item; the estimate record of a frame with a 1X, else None.
+
+        ``observed``: :meth:`observe` was already called for it (the runner does, in its reader).
+        """
         t0 = time.perf_counter()
         c = self.counters
         c.received += 1
@@ -121,7 +129,8 @@ class Pipeline:
         if isinstance(item, DecodeError):
             c.decode_errors[item.kind.value] += 1
             return None
-        self.seq.update(rec.node, item)
+        if not observed:
+            self.seq.update(rec.node, item)
         if isinstance(item, Status):
             c.status_frames += 1
             self.health.update(rec.node, item)

@@ -123,6 +123,7 @@ class Runner:
                 items = self.receiver.feed(data)
                 decode_s = (time.perf_counter() - t0) / max(len(items), 1)
                 for item in items:
+                    self.pipeline.observe(item)
                     if self.realtime:
                         self._pace(item, clock)
                     self._put(item, decode_s)
@@ -169,7 +170,7 @@ class Runner:
                         break
                     continue
                 last_data = time.monotonic()
-                record = self.pipeline.handle(item, decode_s)
+                record = self.pipeline.handle(item, decode_s, observed=True)
                 if record is not None:
                     self.sink.write(record)
                     if on_record is not None:
