@@ -2,9 +2,10 @@
 
 Reader thread: ``link.read`` -> receiver -> items into a queue of ``queue_size``; when the
 queue is full the **oldest** item is dropped and counted, so the runtime stays with the sensor
-instead of falling behind it. On ``LinkLost`` it closes the link, waits with exponential
-backoff (0.1 s doubling to 5 s), reopens it and counts a reconnect; the filters are kept. A
-replay can be paced to the frames' sensor time (``realtime``).
+instead of falling behind it. A replay read as fast as possible (not ``realtime``) is not a
+live sensor: there the reader waits for room instead of dropping. On ``LinkLost`` it closes
+the link, waits with exponential backoff (0.1 s doubling to 5 s), reopens it and counts a
+reconnect; the filters are kept. A replay can be paced to the frames' sensor time (``realtime``).
 
 Main thread: ``pipeline.handle`` per item, each record to the sink (and a live line on
 stderr). It stops on ``stop()`` (the CLI's SIGINT/SIGTERM handler), at the end of a replay,
@@ -88,6 +89,14 @@ class Runner:
             delay = min(2 * delay, BACKOFF_S[1])
 
     def _put(self, item: Received, decode_s: float) -> None:
+        if isinstance(self.link, ReplayLink) and not self.realtime:
+            while not self._stop.is_set():
+                try:
+                    self.queue.put((item, decode_s), timeout=0.1)
+                    return
+                except queue.Full:
+                    continue
+            return
         while True:
             try:
                 self.queue.put_nowait((item, decode_s))

@@ -80,11 +80,19 @@ def test_a_full_queue_drops_the_oldest_and_counts_it(tmp_path, bundle):
     pipe = Pipeline(bundle)
     blocks = blocks_for_truth(pipe.model, TRUTH, 40, np.random.default_rng(1))
     f = tmp_path / "wire.bin"
-    f.write_bytes(b"".join(encode_wire(b) for b in blocks))
     out = tmp_path / "out.jsonl"
-    assert cli.main(["--replay", str(f), "--output", str(out), "--queue-size", "1"]) == 0
+    # paced in real time a replay is a live sensor: a full queue drops (timestamps 0.2 ms apart, faster than the filter)
+    blocks = [AccelBlock(b.seq, b.seq * 200, b.sample_rate_hz, b.scale, b.samples, b.speed_rad_s, b.keyphasor_ns)
+              for b in blocks]
+    f.write_bytes(b"".join(encode_wire(b) for b in blocks))
+    assert cli.main(["--replay", str(f), "--output", str(out), "--queue-size", "1", "--realtime"]) == 0
     s = json.loads(out.read_text().splitlines()[-1])
     assert s["dropped"] > 0 and s["frames"] + s["dropped"] == 40 and s["lost"] == 0
+    # as fast as possible it waits for room: nothing dropped
+    out2 = tmp_path / "out2.jsonl"
+    assert cli.main(["--replay", str(f), "--output", str(out2), "--queue-size", "1"]) == 0
+    s = json.loads(out2.read_text().splitlines()[-1])
+    assert s["dropped"] == 0 and s["frames"] == 40
 
 
 class FlakyReplay(ReplayLink):
