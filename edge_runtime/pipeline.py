@@ -227,6 +227,7 @@ class Pipeline:
             "diagnosed": diagnosed,
             "updated": bool(info is not None and info.updated),
             "nis": None if info is None else float(info.nis),
+            "onnx_calls": 0 if result is None else result.iterations,
             "latency_ms": latency,
             "flags": flags,
         }

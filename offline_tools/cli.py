@@ -8,6 +8,7 @@ surrogates    train-de, train-gp, tune, experiment1, bench surrogate
 uncertainty   uq, bench uq
 calibration   calibrate, calibration-report, bench dram
 bundle        bench bundle (export-bundle is its own console script)
+online        bench edge (the edge runtime itself is edge_runtime/, `edge-diag`)
 
 Every benchmark prints one JSON object as its last stdout line; progress and logs go to stderr.
 """
@@ -19,6 +20,7 @@ import sys
 
 from .bundle import commands as bundle_commands
 from .calibration import commands as calibration_commands
+from .online import commands as online_commands
 from .physics import commands as physics_commands
 from .physics.rotor_model import ModelFileError
 from .surrogates import commands as surrogates_commands
@@ -28,7 +30,9 @@ from .uncertainty import commands as uncertainty_commands
 __all__ = ["main", "build_parser", "STAGES"]
 
 # in the order of the method; each stage's module adds its commands and benchmarks
-STAGES = (physics_commands, surrogates_commands, uncertainty_commands, calibration_commands, bundle_commands)
+STAGES = (
+    physics_commands, surrogates_commands, uncertainty_commands, calibration_commands, bundle_commands, online_commands
+)
 
 
 def _benchmarks() -> dict:
