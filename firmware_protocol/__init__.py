@@ -1,9 +1,11 @@
-"""Sensor frame format (protocol version 1): accelerometer blocks, 1X summaries, status.
+"""Sensor frame format (protocol versions 1 and 2): sample blocks, 1X summaries, status,
+device info and the host -> node messages.
 
 The specification is ``PROTOCOL.md`` beside this file; ``c/fp_protocol.h`` is the C99
 encoder for sensor firmware; ``vectors/`` holds the test vectors both sides reproduce.
-This package imports only numpy and cobs; ``firmware_protocol.isotp_link`` (can-isotp)
-and ``firmware_protocol.fuzz`` are imported on demand.
+``receiver`` turns the numbers into the canonical phase and displacement.  This package
+imports only numpy and cobs; ``firmware_protocol.isotp_link`` (can-isotp) and
+``firmware_protocol.fuzz`` are imported on demand.
 """
 
 from .canbus import (
@@ -18,7 +20,8 @@ from .canbus import (
     status_to_can,
     summary_to_can,
 )
-from .codec import decode_frame, encode_frame, frame_crc
+from .codec import AnyFrame, decode_frame, encode_frame, frame_crc
+from .device import ChannelInfo, DeviceInfo, HostMessage, RequestDeviceInfo, SetConfig, TimeSync
 from .errors import (
     CobsError,
     CrcError,
@@ -33,38 +36,75 @@ from .errors import (
 )
 from .frames import AccelBlock, Frame, Status, Summary1X
 from .framing import DELIMITER, DecoderStats, StreamDecoder, cobs_backend, encode_wire, frame_to_wire
+from .receiver import (
+    block_displacement,
+    canonical_phase_lag,
+    one_x_to_displacement,
+    signed_speed_rad_s,
+    summary_displacement,
+    summary_phase_lag,
+)
 from .spec import (
+    BROADCAST_NODE,
     MAX_CHANNELS,
     MAX_ENCODED_BYTES,
     MAX_FRAME_BYTES,
     MAX_KEYPHASOR_EDGES,
     PROTOCOL_VERSION,
+    SUPPORTED_VERSIONS,
+    Axis,
+    ChannelFlag,
     Flag,
     FrameType,
     Health,
+    Quantity,
+    SensorFault,
+    SensorType,
     StatusError,
     accel_block_size,
+    device_info_size,
     required_baud,
     summary_size,
 )
 
 __all__ = [
     "PROTOCOL_VERSION",
+    "SUPPORTED_VERSIONS",
+    "BROADCAST_NODE",
     "FrameType",
     "Flag",
     "Health",
     "StatusError",
+    "Quantity",
+    "ChannelFlag",
+    "SensorFault",
+    "SensorType",
+    "Axis",
     "MAX_FRAME_BYTES",
     "MAX_ENCODED_BYTES",
     "MAX_CHANNELS",
     "MAX_KEYPHASOR_EDGES",
     "accel_block_size",
     "summary_size",
+    "device_info_size",
     "required_baud",
     "AccelBlock",
     "Summary1X",
     "Status",
     "Frame",
+    "ChannelInfo",
+    "DeviceInfo",
+    "RequestDeviceInfo",
+    "SetConfig",
+    "TimeSync",
+    "HostMessage",
+    "AnyFrame",
+    "canonical_phase_lag",
+    "summary_phase_lag",
+    "signed_speed_rad_s",
+    "one_x_to_displacement",
+    "summary_displacement",
+    "block_displacement",
     "encode_frame",
     "decode_frame",
     "frame_crc",

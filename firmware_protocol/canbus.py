@@ -238,7 +238,7 @@ class ClassicCanAssembler:
         if kind == _STATUS:
             seq, dropped = _STATUS_HEAD.unpack(head)
             _, health, err_bits, major, minor, patch = _INFO.unpack(parts[0])
-            return Status(seq, ts, health, err_bits, dropped, (major, minor, patch), flags)
+            return Status(seq, ts, health, err_bits, dropped, (major, minor, patch), flags, version=1)
         seq, speed = _HEAD.unpack(head)
         recs = [_CHANNEL.unpack(parts[i]) for i in range(len(parts))]
         has_speed, has_kp = bool(flags & _SPEED_VALID), bool(flags & _KEYPHASOR)
@@ -253,4 +253,5 @@ class ClassicCanAssembler:
             [r[2] for r in recs] if has_kp else None,
             speed if has_speed else None,
             flags & ~(_SPEED_VALID | _KEYPHASOR),
+            version=1,
         )

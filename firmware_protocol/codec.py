@@ -1,7 +1,8 @@
 """Frame <-> bytes (one frame, before COBS).  Pure functions; no I/O.
 
-Layout and the order of checks are in PROTOCOL.md.  Decoding a block is zero-copy: the
-arrays of the returned frame are read-only numpy views on the decoded bytes.
+Layouts and the order of checks are in PROTOCOL.md; ``_codec_v1`` and ``_codec_v2`` hold
+the two versions' layouts.  Decoding a block is zero-copy: the sample array of the
+returned frame is a read-only numpy view on the decoded bytes.
 """
 
 from __future__ import annotations
@@ -9,8 +10,9 @@ from __future__ import annotations
 import struct
 import zlib
 
-import numpy as np
-
+from ._codec_v1 import DECODERS_V1, encode_v1
+from ._codec_v2 import decode_v2, encode_v2
+from .device import DeviceInfo, HostMessage
 from .errors import (
     CrcError,
     MalformedFrame,
@@ -19,36 +21,17 @@ from .errors import (
     UnknownFrameType,
     UnknownVersion,
 )
-from .frames import AccelBlock, Frame, Status, Summary1X
-from .spec import (
-    ACCEL_FIXED_SIZE,
-    ACCEL_HEADER,
-    COMMON_HEADER,
-    COMMON_HEADER_SIZE,
-    CRC_SIZE,
-    DERIVED_FLAGS,
-    MAX_CHANNELS,
-    MAX_FRAME_BYTES,
-    MAX_KEYPHASOR_EDGES,
-    MIN_FRAME_BYTES,
-    PROTOCOL_VERSION,
-    STATUS_BODY,
-    STATUS_SIZE,
-    SUMMARY_FIXED_SIZE,
-    SUMMARY_HEADER,
-    Flag,
-    FrameType,
-    accel_block_size,
-    summary_size,
-)
+from .frames import Frame
+from .spec import COMMON_HEADER, CRC_SIZE, MAX_FRAME_BYTES, MIN_FRAME_BYTES, FrameType
 
-__all__ = ["encode_frame", "decode_frame", "frame_crc"]
+__all__ = ["encode_frame", "decode_frame", "frame_crc", "AnyFrame"]
 
 _U32 = struct.Struct("<I")
-_SUMMARY_CHANNEL = np.dtype([("amplitude", "<f4"), ("phase", "<u2"), ("reserved", "<u2")])
-_KNOWN_TYPES = frozenset(int(t) for t in FrameType)
-_SPEED_VALID = int(Flag.SPEED_VALID)  # plain ints: IntFlag arithmetic could drop unknown bits
-_KEYPHASOR = int(Flag.KEYPHASOR)
+_KNOWN_V1 = frozenset(int(t) for t in DECODERS_V1)
+_KNOWN_V2 = frozenset(int(t) for t in FrameType)
+
+#: everything ``decode_frame`` can return
+AnyFrame = Frame | DeviceInfo | HostMessage
 
 
 def frame_crc(data: bytes | bytearray | memoryview) -> int:
@@ -56,156 +39,24 @@ def frame_crc(data: bytes | bytearray | memoryview) -> int:
     return zlib.crc32(data)
 
 
-def _finish(buf: bytearray) -> bytes:
+def encode_frame(frame: AnyFrame) -> bytes:
+    """The bytes of one frame (header, body, CRC-32) in ``frame.version``'s layout."""
+    version = getattr(frame, "version", None)
+    if version == 1:
+        buf = encode_v1(frame)  # type: ignore[arg-type]
+    elif version == 2:
+        buf = encode_v2(frame)
+    else:
+        raise ValueError(f"not a frame: {type(frame).__name__}")
     _U32.pack_into(buf, len(buf) - CRC_SIZE, zlib.crc32(memoryview(buf)[:-CRC_SIZE]))
     return bytes(buf)
 
 
-def _encode_accel(b: AccelBlock) -> bytes:
-    c, n = b.channels, b.samples_per_channel
-    edges = b.keyphasor_ns
-    e = 0 if edges is None else int(edges.size)
-    flags = b.flags
-    if b.speed_rad_s is not None:
-        flags |= _SPEED_VALID
-    if edges is not None:
-        flags |= _KEYPHASOR
-    size = accel_block_size(c, n, e)
-    buf = bytearray(size)
-    COMMON_HEADER.pack_into(buf, 0, PROTOCOL_VERSION, FrameType.ACCEL_BLOCK, flags, size, b.seq, b.timestamp_us)
-    speed = 0.0 if b.speed_rad_s is None else b.speed_rad_s
-    ACCEL_HEADER.pack_into(buf, COMMON_HEADER_SIZE, c, 0, e, n, b.sample_rate_hz, speed)
-    off = ACCEL_FIXED_SIZE
-    # numpy writes straight into the frame buffer: no per-sample Python work
-    np.frombuffer(buf, "<f4", c, off)[:] = b.scale
-    off += 4 * c
-    if e:
-        np.frombuffer(buf, "<u4", e, off)[:] = edges
-        off += 4 * e
-    np.frombuffer(buf, "<i2", n * c, off)[:] = b.samples.reshape(-1)
-    return _finish(buf)
-
-
-def _encode_summary(s: Summary1X) -> bytes:
-    c = s.channels
-    flags = s.flags
-    if s.speed_rad_s is not None:
-        flags |= _SPEED_VALID
-    if s.phase_steps is not None:
-        flags |= _KEYPHASOR
-    size = summary_size(c)
-    buf = bytearray(size)
-    COMMON_HEADER.pack_into(buf, 0, PROTOCOL_VERSION, FrameType.SUMMARY_1X, flags, size, s.seq, s.timestamp_us)
-    speed = 0.0 if s.speed_rad_s is None else s.speed_rad_s
-    SUMMARY_HEADER.pack_into(buf, COMMON_HEADER_SIZE, c, 0, 0, speed)
-    rec = np.frombuffer(buf, _SUMMARY_CHANNEL, c, SUMMARY_FIXED_SIZE)
-    rec["amplitude"] = s.amplitude
-    if s.phase_steps is not None:
-        rec["phase"] = s.phase_steps
-    return _finish(buf)
-
-
-def _encode_status(s: Status) -> bytes:
-    buf = bytearray(STATUS_SIZE)
-    COMMON_HEADER.pack_into(buf, 0, PROTOCOL_VERSION, FrameType.STATUS, s.flags, STATUS_SIZE, s.seq, s.timestamp_us)
-    major, minor, patch = s.firmware_version
-    STATUS_BODY.pack_into(buf, COMMON_HEADER_SIZE, s.health, 0, s.error_bits, s.dropped_samples, major, minor, patch)
-    return _finish(buf)
-
-
-def encode_frame(frame: Frame) -> bytes:
-    """The bytes of one frame (header, body, CRC-32), ready for COBS or ISO-TP."""
-    if isinstance(frame, AccelBlock):
-        return _encode_accel(frame)
-    if isinstance(frame, Summary1X):
-        return _encode_summary(frame)
-    if isinstance(frame, Status):
-        return _encode_status(frame)
-    raise ValueError(f"not a frame: {type(frame).__name__}")
-
-
-def _decode_accel(data: bytes, flags: int, length: int, seq: int, ts: int) -> AccelBlock:
-    if length < ACCEL_FIXED_SIZE + CRC_SIZE:
-        raise MalformedFrame(f"{length} bytes is too short for a block header", size=length)
-    c, reserved, e, n, rate, speed = ACCEL_HEADER.unpack_from(data, COMMON_HEADER_SIZE)
-    if reserved:
-        raise MalformedFrame("reserved byte is not 0", size=length)
-    if not 1 <= c <= MAX_CHANNELS or e > MAX_KEYPHASOR_EDGES:
-        raise MalformedFrame(f"channels={c} or keyphasor edges={e} out of range", size=length)
-    # the length field was checked against the bytes received; now against the header's counts
-    expected = accel_block_size(c, n, e)
-    if expected != length:
-        raise MalformedFrame(f"header describes {expected} bytes, frame has {length}", size=length)
-    has_speed = bool(flags & _SPEED_VALID)
-    has_kp = bool(flags & _KEYPHASOR)
-    if not has_kp and e:
-        raise MalformedFrame("keyphasor edges without the KEYPHASOR flag", size=length)
-    if not has_speed and _U32.unpack_from(data, COMMON_HEADER_SIZE + 12)[0]:
-        raise MalformedFrame("speed field is not 0 without SPEED_VALID", size=length)
-    off = ACCEL_FIXED_SIZE
-    scale = np.frombuffer(data, "<f4", c, off)
-    off += 4 * c
-    edges = np.frombuffer(data, "<u4", e, off) if has_kp else None
-    off += 4 * e
-    samples = np.frombuffer(data, "<i2", n * c, off).reshape(n, c)
-    return AccelBlock(
-        seq=seq,
-        timestamp_us=ts,
-        sample_rate_hz=rate,
-        scale=scale,
-        samples=samples,
-        speed_rad_s=speed if has_speed else None,
-        keyphasor_ns=edges,
-        flags=flags & ~DERIVED_FLAGS,
-    )
-
-
-def _decode_summary(data: bytes, flags: int, length: int, seq: int, ts: int) -> Summary1X:
-    if length < SUMMARY_FIXED_SIZE + CRC_SIZE:
-        raise MalformedFrame(f"{length} bytes is too short for a summary header", size=length)
-    c, r1, r2, speed = SUMMARY_HEADER.unpack_from(data, COMMON_HEADER_SIZE)
-    if r1 or r2:
-        raise MalformedFrame("reserved field is not 0", size=length)
-    if not 1 <= c <= MAX_CHANNELS or summary_size(c) != length:
-        raise MalformedFrame(f"channels={c} does not match length {length}", size=length)
-    has_speed = bool(flags & _SPEED_VALID)
-    has_kp = bool(flags & _KEYPHASOR)
-    if not has_speed and _U32.unpack_from(data, COMMON_HEADER_SIZE + 4)[0]:
-        raise MalformedFrame("speed field is not 0 without SPEED_VALID", size=length)
-    rec = np.frombuffer(data, _SUMMARY_CHANNEL, c, SUMMARY_FIXED_SIZE)
-    if np.any(rec["reserved"]) or (not has_kp and np.any(rec["phase"])):
-        raise MalformedFrame("reserved field or phase without KEYPHASOR is not 0", size=length)
-    return Summary1X.from_phase_steps(
-        seq,
-        ts,
-        rec["amplitude"],
-        rec["phase"] if has_kp else None,
-        speed if has_speed else None,
-        flags & ~DERIVED_FLAGS,
-    )
-
-
-def _decode_status(data: bytes, flags: int, length: int, seq: int, ts: int) -> Status:
-    if length != STATUS_SIZE:
-        raise MalformedFrame(f"status frame of {length} bytes, expected {STATUS_SIZE}", size=length)
-    health, reserved, err_bits, dropped, major, minor, patch = STATUS_BODY.unpack_from(data, COMMON_HEADER_SIZE)
-    if reserved:
-        raise MalformedFrame("reserved byte is not 0", size=length)
-    return Status(seq, ts, health, err_bits, dropped, (major, minor, patch), flags)
-
-
-_DECODERS = {
-    FrameType.ACCEL_BLOCK: _decode_accel,
-    FrameType.SUMMARY_1X: _decode_summary,
-    FrameType.STATUS: _decode_status,
-}
-
-
-def decode_frame(data: bytes | bytearray | memoryview) -> Frame:
-    """Parse one frame (COBS already removed).  Raises only ``DecodeError`` subclasses.
+def decode_frame(data: bytes | bytearray | memoryview) -> AnyFrame:
+    """Parse one frame of version 1 or 2 (COBS already removed).  Raises only ``DecodeError``.
 
     Checks, in this order: size limits, length field vs bytes received, CRC-32, version,
-    frame type, then the type's own fields.
+    frame type, then the type's own fields (PROTOCOL.md section 4).
     """
     data = bytes(data) if not isinstance(data, bytes) else data
     n = len(data)
@@ -220,11 +71,13 @@ def decode_frame(data: bytes | bytearray | memoryview) -> Frame:
         raise OversizeFrame(f"length field says {length} bytes, received {n}", size=n)
     if zlib.crc32(memoryview(data)[:-CRC_SIZE]) != _U32.unpack_from(data, n - CRC_SIZE)[0]:
         raise CrcError("CRC-32 mismatch", size=n)
-    if version != PROTOCOL_VERSION:
+    if version not in (1, 2):
         raise UnknownVersion(f"protocol version {version}", version=version, size=n)
-    if ftype not in _KNOWN_TYPES:
-        raise UnknownFrameType(f"frame type {ftype}", frame_type=ftype, size=n)
+    if ftype not in (_KNOWN_V1 if version == 1 else _KNOWN_V2):
+        raise UnknownFrameType(f"frame type {ftype} in version {version}", frame_type=ftype, size=n)
     try:
-        return _DECODERS[FrameType(ftype)](data, flags, length, seq, ts)
+        if version == 1:
+            return DECODERS_V1[FrameType(ftype)](data, flags, length, seq, ts)
+        return decode_v2(FrameType(ftype), data, length)
     except ValueError as err:  # a field the frame's constructor rejects (NaN scale, zero rate, ...)
-        raise MalformedFrame(str(err), size=n) from err
+        raise MalformedFrame(str(err), size=n) from None  # no traceback kept: errors stay small

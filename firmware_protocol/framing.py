@@ -1,9 +1,13 @@
-"""Serial framing: COBS with a 0x00 delimiter, and an incremental stream decoder.
+"""Serial framing: COBS between 0x00 delimiters, and an incremental stream decoder.
 
-Pure byte-in / items-out; the serial port belongs to the caller (edge runtime).  The decoder
-keeps at most one partial segment of ``MAX_ENCODED_BYTES``; a longer run without delimiter
-is reported once as ``OversizeFrame`` and discarded up to the next delimiter, which is also
-where it resynchronises after any other error.
+Version 2 puts a delimiter before every frame as well as after it, so that line noise
+before a frame ends at that delimiter instead of swallowing the frame (version-1 nodes send
+only the trailing one; the decoder reads both).  Pure byte-in / items-out; the serial port
+belongs to the caller (edge runtime).  The decoder keeps at most one partial segment of
+``MAX_ENCODED_BYTES``; a longer run without delimiter is reported once as ``OversizeFrame``
+and discarded up to the next delimiter, which is also where it resynchronises after any
+other error.  One ``feed`` returns at most ``max_errors_per_feed`` error values; the rest
+are only counted (``stats.errors_not_returned``), so a megabyte of junk costs no memory.
 """
 
 from __future__ import annotations
@@ -15,9 +19,8 @@ from typing import Generic, TypeVar
 
 import cobs.cobs as _cobs
 
-from .codec import decode_frame, encode_frame
+from .codec import AnyFrame, decode_frame, encode_frame
 from .errors import CobsError, DecodeError, ErrorKind, OversizeFrame
-from .frames import Frame
 from .spec import MAX_FRAME_BYTES, cobs_max_encoded
 
 __all__ = [
@@ -38,16 +41,19 @@ def cobs_backend(module: ModuleType = _cobs) -> str:
     return "c-extension" if getattr(module, "_using_extension", False) else "pure-python"
 
 
-def frame_to_wire(frame_bytes: bytes) -> bytes:
-    """COBS-encode one frame and append the 0x00 delimiter: the bytes to write to the UART."""
+def frame_to_wire(frame_bytes: bytes, *, leading_delimiter: bool = True) -> bytes:
+    """The bytes to write to the UART: 0x00, COBS(frame), 0x00 (version 2's serial rule).
+
+    ``leading_delimiter=False`` gives what a version-1 node sends (no delimiter before).
+    """
     if len(frame_bytes) > MAX_FRAME_BYTES:
         raise ValueError(f"frame of {len(frame_bytes)} bytes > MAX_FRAME_BYTES={MAX_FRAME_BYTES}")
-    return _cobs.encode(frame_bytes) + DELIMITER
+    return (DELIMITER if leading_delimiter else b"") + _cobs.encode(frame_bytes) + DELIMITER
 
 
-def encode_wire(frame: Frame) -> bytes:
-    """``frame_to_wire(encode_frame(frame))``."""
-    return frame_to_wire(encode_frame(frame))
+def encode_wire(frame: AnyFrame) -> bytes:
+    """Serial bytes of ``frame`` with the serial rule of its version (leading delimiter from 2)."""
+    return frame_to_wire(encode_frame(frame), leading_delimiter=getattr(frame, "version", 2) >= 2)
 
 
 @dataclass
@@ -60,6 +66,8 @@ class DecoderStats:
     empty_segments: int = 0
     #: bytes thrown away while skipping an oversize run
     discarded_bytes: int = 0
+    #: errors counted in ``errors`` but not returned, beyond a feed's ``max_errors_per_feed``
+    errors_not_returned: int = 0
     errors: dict[ErrorKind, int] = field(default_factory=lambda: dict.fromkeys(ErrorKind, 0))
 
     @property
@@ -72,6 +80,7 @@ class DecoderStats:
             "frames": self.frames,
             "empty_segments": self.empty_segments,
             "discarded_bytes": self.discarded_bytes,
+            "errors_not_returned": self.errors_not_returned,
         }
         d.update({k.value: v for k, v in self.errors.items()})
         return d
@@ -82,8 +91,9 @@ class StreamDecoder(Generic[T]):
 
     ``feed`` never raises for any input and never buffers more than ``max_encoded_bytes``.
     ``parse`` turns one COBS-decoded frame into an item and must raise only ``DecodeError``
-    for bad input (default: ``decode_frame``).  ``cobs_module`` exists to measure the
-    pure-Python fallback (``cobs.cobs._cobs_py``).
+    for bad input (default: ``decode_frame``).  Returned errors carry no traceback; at most
+    ``max_errors_per_feed`` of them per ``feed`` (good frames are always returned).
+    ``cobs_module`` exists to measure the pure-Python fallback (``cobs.cobs._cobs_py``).
     """
 
     def __init__(
@@ -91,10 +101,15 @@ class StreamDecoder(Generic[T]):
         parse: Callable[[bytes], T] = decode_frame,  # type: ignore[assignment]
         *,
         max_frame_bytes: int = MAX_FRAME_BYTES,
+        max_errors_per_feed: int = 64,
         cobs_module: ModuleType = _cobs,
     ) -> None:
         if max_frame_bytes < 1:
             raise ValueError("max_frame_bytes must be >= 1")
+        if max_errors_per_feed < 0:
+            raise ValueError("max_errors_per_feed must be >= 0")
+        self.max_errors_per_feed = max_errors_per_feed
+        self._returned_errors = 0
         self._parse = parse
         self._cobs_decode = cobs_module.decode
         self._cobs_error: type[Exception] = cobs_module.DecodeError
@@ -120,6 +135,7 @@ class StreamDecoder(Generic[T]):
         if not isinstance(data, bytes | bytearray):
             data = bytes(data)
         out: list[T | DecodeError] = []
+        self._returned_errors = 0
         self.stats.bytes_in += len(data)
         start = 0
         while (end := data.find(0, start)) >= 0:
@@ -143,7 +159,11 @@ class StreamDecoder(Generic[T]):
 
     def _error(self, err: DecodeError, out: list[T | DecodeError]) -> None:
         self.stats.errors[err.kind] += 1
-        out.append(err)
+        if self._returned_errors >= self.max_errors_per_feed:
+            self.stats.errors_not_returned += 1
+            return
+        self._returned_errors += 1
+        out.append(err.detached())
 
     def _end_segment(self, data: bytes | bytearray, start: int, end: int, out: list[T | DecodeError]) -> None:
         """A delimiter at ``data[end]`` closes the segment buffered + ``data[start:end]``."""

@@ -6,8 +6,10 @@
 A pool of valid frames (default-size blocks, small blocks, summaries, statuses) is encoded
 once.  Each of ``--frames`` iterations takes one at random, mutates its serial bytes the way
 a link breaks them, and feeds the result to one long-lived ``StreamDecoder``; every fourth
-iteration a clean probe frame (with a leading delimiter) checks that the decoder has
-resynchronised.  Per mutated frame:
+iteration a clean probe frame follows at once and must come out intact: a version-2 probe
+as it is (its own leading delimiter ends whatever noise came before), a version-1 probe
+after an extra delimiter (a version-1 sender that reset).  The pool holds frames of both
+versions, every frame type of each.  Per mutated frame:
 
 * ``crashes``: ``feed`` raised anything (typed errors are returned, never raised);
 * ``hangs``: one ``feed`` took longer than ``--hang-limit-s`` (a SIGALRM watchdog at twice
@@ -45,51 +47,90 @@ from types import FrameType as _PyFrame
 import numpy as np
 from cobs.cobs import _cobs_py
 
-from .codec import decode_frame, encode_frame
+from .codec import AnyFrame, decode_frame, encode_frame
+from .device import ChannelInfo, DeviceInfo, RequestDeviceInfo, SetConfig, TimeSync
 from .errors import DecodeError
-from .frames import AccelBlock, Frame, Status, Summary1X
+from .frames import AccelBlock, Status, Summary1X
 from .framing import StreamDecoder, cobs_backend, frame_to_wire
-from .spec import DEFAULT_SAMPLE_RATE_HZ, DEFAULT_SAMPLES_PER_CHANNEL, MAX_ENCODED_BYTES, Flag, Health
+from .spec import (
+    DEFAULT_SAMPLE_RATE_HZ,
+    DEFAULT_SAMPLES_PER_CHANNEL,
+    MAX_ENCODED_BYTES,
+    Axis,
+    Flag,
+    Health,
+    Quantity,
+    SensorType,
+)
 
 __all__ = ["build_pool", "Mutator", "run", "clean_throughput", "main"]
 
 
-def _parse_raw(raw: bytes) -> tuple[bytes, Frame]:
+def _parse_raw(raw: bytes) -> tuple[bytes, AnyFrame]:
     """Decoder item that keeps the exact bytes, so good frames can be compared byte for byte."""
     return raw, decode_frame(raw)
 
 
-def build_pool(seed: int) -> list[bytes]:
-    """Valid frames (raw, before COBS) covering every type and a range of sizes."""
-    rng = np.random.default_rng(seed)
-    out: list[Frame] = []
+def _version_kw(rng: np.random.Generator, version: int, c: int) -> dict:
+    """Random version-2 header and per-channel fields (none for version 1)."""
+    if version == 1:
+        return dict(version=1)
+    comp = rng.random(c) < 0.3
+    return dict(
+        version=2,
+        boot_id=int(rng.integers(1, 2**32)),
+        node=int(rng.integers(0, 255)),
+        quantity=rng.integers(1, 4, c),
+        group_delay_s=np.where(comp, 0.0, rng.uniform(0, 0.01, c)),
+        delay_compensated=comp,
+        clipped=rng.random(c) < 0.2,
+        sensor_fault=np.where(rng.random(c) < 0.1, rng.integers(1, 4, c), 0),
+    )
+
+
+def _pool_frames(rng: np.random.Generator, version: int) -> list[AnyFrame]:
+    out: list[AnyFrame] = []
     n = DEFAULT_SAMPLES_PER_CHANNEL
     for i in range(6):  # the default block: 2 ch x 4096 at 5120 Hz with keyphasor edges
         speed = float(rng.uniform(50.0, 4000.0))
         period_ns = 2e9 * np.pi / speed
         edges = np.arange(rng.uniform(0, period_ns), n / DEFAULT_SAMPLE_RATE_HZ * 1e9, period_ns).astype(np.uint32)
         samples = rng.normal(0, [800, 300], (n, 2)).astype(np.int16)
-        out.append(AccelBlock(i, 10**9 + i * 800_000, DEFAULT_SAMPLE_RATE_HZ, [0.00981, 0.0196], samples, speed, edges))
+        kw = _version_kw(rng, version, 2)
+        if version == 2:
+            kw["samples_lost"] = int(rng.integers(0, 3))
+        out.append(
+            AccelBlock(i, 10**9 + i * 800_000, DEFAULT_SAMPLE_RATE_HZ, [0.00981, 0.0196], samples, speed, edges, **kw)
+        )
     for i in range(10):  # small and odd blocks
         c, spc = int(rng.integers(1, 9)), int(rng.integers(1, 600))
         samples = rng.integers(-32768, 32768, (spc, c)).astype(np.int16)
         if i % 3 == 0:
             samples[: spc // 2] = 0  # zero runs: many COBS code bytes
-        edges = None if i % 2 else np.sort(rng.choice(10**7, int(rng.integers(0, 20)), replace=False)).astype(np.uint32)
+        rate = float(rng.uniform(5000, 51200))
+        span_ns = spc / rate * 1e9
+        edges = None if i % 2 else np.sort(rng.choice(int(span_ns), int(rng.integers(0, 20)), replace=False))
+        kw = _version_kw(rng, version, c)
+        if version == 1:
+            kw["flags"] = int(Flag.CLIPPED) if i % 5 == 0 else 0
         out.append(
             AccelBlock(
                 int(rng.integers(0, 2**32)),
                 int(rng.integers(0, 2**63)),
-                float(rng.uniform(5000, 51200)),
+                rate,
                 rng.uniform(1e-4, 1.0, c),
                 samples,
                 None if i % 4 == 1 else float(rng.uniform(0, 4000)),
-                edges,
-                int(Flag.CLIPPED) if i % 5 == 0 else 0,
+                None if edges is None else edges.astype(np.uint32),
+                **kw,
             )
         )
     for i in range(10):
         c = int(rng.integers(1, 9))
+        kw = _version_kw(rng, version, c)
+        if version == 2:
+            kw |= dict(window_s=float(rng.uniform(0.1, 10)), revolutions=int(rng.integers(0, 500)))
+            kw |= dict(quality_pct=rng.integers(0, 101, c), flags=int(rng.integers(0, 8)) << 4)
         out.append(
             Summary1X(
                 i,
@@ -97,21 +138,39 @@ def build_pool(seed: int) -> list[bytes]:
                 rng.uniform(0, 50, c),
                 rng.uniform(0, 6.28, c) if i % 2 else None,
                 float(rng.uniform(0, 4000)) if i % 3 else None,
+                **kw,
             )
         )
     for i in range(6):
+        kw = {} if version == 1 else dict(boot_id=i + 1, node=i, channel_faults=i * 17 % 256)
         out.append(
             Status(
                 i,
                 int(rng.integers(0, 2**48)),
                 Health(i % 3),
-                int(rng.integers(0, 256)),
+                int(rng.integers(0, 512)),
                 int(rng.integers(0, 2**32)),
                 (1, i, 7),
                 int(Flag.TIME_SYNCED) * (i % 2),
+                version=version,
+                **kw,
             )
         )
-    return [encode_frame(f) for f in out]
+    if version == 2:
+        for i in range(3):
+            chans = tuple(
+                ChannelInfo(SensorType(k % 5), Quantity(k % 3 + 1), 0.01 * (k + 1), Axis(k % 3), 0.5 * k, f"S{k}", "DE")
+                for k in range(1 + 3 * i)
+            )
+            out.append(DeviceInfo(i, 10**6 * i, f"NODE-{i}", (2, 0, i), chans, 5120.0, 4096, 60, boot_id=i + 1, node=i))
+        out += [RequestDeviceInfo(1, 2), SetConfig(3, 4, 10240.0, 8192, node=5), TimeSync(5, 6, 1000, node=7)]
+    return out
+
+
+def build_pool(seed: int) -> list[bytes]:
+    """Valid frames (raw, before COBS) of both versions covering every type and a range of sizes."""
+    rng = np.random.default_rng(seed)
+    return [encode_frame(f) for version in (2, 1) for f in _pool_frames(rng, version)]
 
 
 @dataclass
@@ -170,7 +229,7 @@ class Mutator:
             span = 40 if rng.random() < 0.5 else len(raw)  # half of them in the header
             for _ in range(rng.randint(1, 4)):
                 raw[rng.randrange(min(span, len(raw)))] ^= 1 << rng.randrange(8)
-            return Mutation(kind, frame_to_wire(bytes(raw)))
+            return Mutation(kind, frame_to_wire(bytes(raw), leading_delimiter=raw[0] >= 2))
         return Mutation(kind, bytes(b))
 
     def _recrc(self, raw0: bytes) -> Mutation:
@@ -178,10 +237,10 @@ class Mutator:
         raw = bytearray(raw0)
         choice = rng.randrange(5)
         if choice == 4:  # another frame type's (or version's) parser on these bytes
-            raw[rng.randrange(2)] = rng.randint(0, 4)
-        elif choice == 0:  # random header bytes (counts, rates, flags, reserved)
+            raw[rng.randrange(2)] = rng.choice([0, 1, 2, 3, 4, 5, 0x81, 0x82, 0x83])
+        elif choice == 0:  # random header bytes (counts, rates, flags, reserved, channel records)
             for _ in range(rng.randint(1, 3)):
-                raw[rng.randrange(min(40, len(raw) - 4))] = rng.randrange(256)
+                raw[rng.randrange(min(72, len(raw) - 4))] = rng.randrange(256)
         elif choice == 1:  # length field off by a little or a lot
             struct.pack_into(
                 "<I", raw, 4, rng.choice([0, 1, len(raw) - 1, len(raw) + 1, 2**32 - 1, rng.randrange(2**32)])
@@ -192,9 +251,10 @@ class Mutator:
                 if rng.random() < 0.5
                 else raw[:-4] + rng.randbytes(rng.randint(1, 8)) + bytes(4)
             )
-        else:  # non-finite or zero floats in scale / rate / speed positions
-            off = rng.choice([o for o in (24, 28, 32, 36) if o + 8 <= len(raw)])
-            struct.pack_into("<f", raw, off, rng.choice([float("nan"), float("inf"), 0.0, -1.0]))
+        else:  # non-finite, zero, negative or implausible floats where the versions keep floats
+            off = rng.choice([o for o in (24, 28, 32, 36, 40, 44, 48, 52, 56) if o + 8 <= len(raw)])
+            bad = [float("nan"), float("inf"), 0.0, -1.0, 1e-45, 3.4e38, 1e30, 2.0]
+            struct.pack_into("<f", raw, off, rng.choice(bad))
         if len(raw) >= 8:
             struct.pack_into("<I", raw, len(raw) - 4, zlib.crc32(raw[:-4]))
         return Mutation("recrc", frame_to_wire(bytes(raw)), bytes(raw))
@@ -226,10 +286,11 @@ def run(frames: int, seed: int = 1, hang_limit_s: float = 1.0, progress: bool = 
     """Run the fuzz loop; returns the result dictionary (see module docstring)."""
     rng = random.Random(seed)
     raws = build_pool(seed)
-    wires = [frame_to_wire(r) for r in raws]
+    # each version's serial rule: version 2 sends a delimiter before the frame too, version 1 only after
+    wires = [frame_to_wire(r, leading_delimiter=r[0] >= 2) for r in raws]
     sent: set[bytes] = set()  # originals that have actually been in the stream so far
     mut = Mutator(rng, raws, wires)
-    dec: StreamDecoder[tuple[bytes, Frame]] = StreamDecoder(_parse_raw)
+    dec: StreamDecoder[tuple[bytes, AnyFrame]] = StreamDecoder(_parse_raw, max_errors_per_feed=1 << 30)
     # the watchdog needs SIGALRM, which only the main thread of a POSIX process receives
     use_alarm = hasattr(signal, "setitimer") and threading.current_thread() is threading.main_thread()
     if use_alarm:
@@ -270,7 +331,7 @@ def run(frames: int, seed: int = 1, hang_limit_s: float = 1.0, progress: bool = 
         except _Hang:
             dt = perf() - t0
             counts["hangs"] += 1
-            dec = StreamDecoder(_parse_raw)
+            dec = StreamDecoder(_parse_raw, max_errors_per_feed=1 << 30)
         except Exception as err:  # noqa: BLE001  # counting these is the point of the benchmark
             dt = perf() - t0
             if use_alarm:
@@ -278,7 +339,7 @@ def run(frames: int, seed: int = 1, hang_limit_s: float = 1.0, progress: bool = 
             counts["crashes"] += 1
             if len(crash_examples) < 5:
                 crash_examples.append(f"{type(err).__name__}: {err} on {data[:64].hex()}")
-            dec = StreamDecoder(_parse_raw)
+            dec = StreamDecoder(_parse_raw, max_errors_per_feed=1 << 30)
         if dt > hang_limit_s and items is not None:
             counts["hangs"] += 1  # returned, but too slowly
         decode_s += dt
@@ -322,11 +383,12 @@ def run(frames: int, seed: int = 1, hang_limit_s: float = 1.0, progress: bool = 
                 got = feed(piece)
                 items += got or []
             classify(items, m)
-            if it % 4 == 3:  # probe: a clean frame after a delimiter must come out intact
+            if it % 4 == 3:  # probe: a clean frame right after the mutated bytes must come out intact
                 counts["probes"] += 1
                 j = rng.randrange(len(raws))
                 sent.add(raws[j])
-                got = feed(b"\x00" + wires[j]) or []
+                # a version-2 frame brings its own leading delimiter; a version-1 sender must have reset
+                got = feed(wires[j] if raws[j][0] >= 2 else b"\x00" + wires[j]) or []
                 if got and isinstance(got[-1], tuple) and got[-1][0] == raws[j]:
                     got.pop()  # the probe itself; anything before it came from the mutated bytes
                 else:

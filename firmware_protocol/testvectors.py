@@ -5,11 +5,12 @@ Per vector NAME:
   NAME.vec    inputs, whitespace-separated tokens (``key values...``), read by both sides;
               floats as C99/Python hex literals so float32 values are exact
   NAME.frame  expected frame bytes (binary)
-  NAME.wire   expected serial bytes: COBS(frame) + 0x00
+  NAME.wire   expected serial bytes: 0x00 + COBS(frame) + 0x00 (version 1: without the leading 0x00)
   NAME.can    summary/status only: expected classic-CAN messages, "ID HEXDATA" per line
 Negative vectors (``type invalid``) hold bytes a decoder must reject, and the error kind.
 
-Regenerate only when the specification changes (and then bump PROTOCOL_VERSION):
+Version-1 vectors (no prefix) are frozen: they are what deployed version-1 nodes send.
+Version-2 vectors are prefixed ``v2_``.  Regenerate only when the specification changes:
 ``python -m firmware_protocol.testvectors --write``.  Inputs come from integer arithmetic
 only, so regeneration is bit-identical on any machine.
 """
@@ -23,15 +24,17 @@ import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from .canbus import CanMessage, frame_to_can
-from .codec import encode_frame
+from .codec import AnyFrame, encode_frame
+from .device import ChannelInfo, DeviceInfo, RequestDeviceInfo, SetConfig, TimeSync
 from .errors import ErrorKind
-from .frames import AccelBlock, Frame, Status, Summary1X
+from .frames import AccelBlock, Status, Summary1X
 from .framing import frame_to_wire
-from .spec import Flag, Health, StatusError
+from .spec import BROADCAST_NODE, Axis, Flag, Health, Quantity, SensorFault, SensorType, StatusError
 
 __all__ = [
     "VECTOR_DIR",
@@ -44,7 +47,15 @@ __all__ = [
 ]
 
 VECTOR_DIR = Path(__file__).with_name("vectors")
-_TYPES = {AccelBlock: "accel_block", Summary1X: "summary_1x", Status: "status"}
+_TYPES = {
+    AccelBlock: "accel_block",
+    Summary1X: "summary_1x",
+    Status: "status",
+    DeviceInfo: "device_info",
+    RequestDeviceInfo: "request_device_info",
+    SetConfig: "set_config",
+    TimeSync: "time_sync",
+}
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,7 +63,7 @@ class Vector:
     """One test vector as loaded from disk."""
 
     name: str
-    frame: Frame | None  # None for a negative vector
+    frame: AnyFrame | None  # None for a negative vector
     node_id: int | None  # classic-CAN node of the .can file, if any
     frame_bytes: bytes | None
     wire_bytes: bytes | None
@@ -83,56 +94,36 @@ def _samples(n: int, channels: int, seed: int) -> np.ndarray:
     return a.astype(np.int16)
 
 
-def build_vectors() -> list[tuple[str, Frame | bytes, int | None, ErrorKind | None]]:
-    """(name, frame or raw bytes, CAN node id, expected error kind) of every vector."""
+def _v1_vectors() -> list[tuple[str, AnyFrame | bytes, int | None, ErrorKind | None]]:
+    """The version-1 vectors, unchanged since version 1 was released (what deployed nodes send)."""
     scale2 = np.array([0.00981, 0.0196], dtype=np.float32)  # 1 mg and 2 mg per count
     period_ns = 1_570_796  # one revolution at 4000 rad/s
     edges = np.arange(123_457, 800_000_000, period_ns, dtype=np.uint32)
+    v1 = dict(version=1)
     default = AccelBlock(
-        41, 1_700_000_123_456, 5120.0, scale2, _samples(4096, 2, 1), 4000.0, edges, int(Flag.TIME_SYNCED)
+        41, 1_700_000_123_456, 5120.0, scale2, _samples(4096, 2, 1), 4000.0, edges, int(Flag.TIME_SYNCED), **v1
     )
-    wrap = AccelBlock(0xFFFF_FFFF, 2**64 - 1, 25600.0, [0.5], _samples(16, 1, 2))
+    wrap = AccelBlock(0xFFFF_FFFF, 2**64 - 1, 25600.0, [0.5], _samples(16, 1, 2), **v1)
     four = AccelBlock(
-        7,
-        0,
-        10240.0,
-        [0.01, 0.02, 0.04, 0.08],
-        _samples(254, 4, 3),
-        12.5,
-        np.zeros(0, np.uint32),
-        int(Flag.CLIPPED),
-    )
-    sum2 = Summary1X.from_phase_steps(1000, 5_000_000, [0.25, 1.5], [0, 65535], 314.159271, 0)
-    sum1 = Summary1X(0, 2**48 - 1, [0.0])
+        7, 0, 10240.0, [0.01, 0.02, 0.04, 0.08], _samples(254, 4, 3), 12.5, np.zeros(0, np.uint32),
+        int(Flag.CLIPPED), **v1,
+    )  # fmt: skip
+    sum2 = Summary1X.from_phase_steps(1000, 5_000_000, [0.25, 1.5], [0, 65535], 314.159271, 0, **v1)
+    sum1 = Summary1X(0, 2**48 - 1, [0.0], **v1)
     sum8 = Summary1X(
-        0xFFFF_FFFF,
-        123_456_789,
-        [0.1 * (i + 1) for i in range(8)],
-        [0.5 * i for i in range(8)],
-        4000.0,
-        int(Flag.CLIPPED | Flag.TIME_SYNCED),
-    )
-    st_ok = Status(1, 10_000_000, Health.OK, 0, 0, (1, 2, 3), int(Flag.TIME_SYNCED))
+        0xFFFF_FFFF, 123_456_789, [0.1 * (i + 1) for i in range(8)], [0.5 * i for i in range(8)], 4000.0,
+        int(Flag.CLIPPED | Flag.TIME_SYNCED), **v1,
+    )  # fmt: skip
+    st_ok = Status(1, 10_000_000, Health.OK, 0, 0, (1, 2, 3), int(Flag.TIME_SYNCED), **v1)
     st_fault = Status(
-        0xFFFF_FFFE,
-        2**48 - 2,
-        Health.FAULT,
-        int(StatusError.ADC_OVERRUN | StatusError.SELF_TEST_FAILED),
-        0xFFFF_FFFF,
-        (255, 255, 65535),
-        0x0080,
-    )
+        0xFFFF_FFFE, 2**48 - 2, Health.FAULT, int(StatusError.ADC_OVERRUN | StatusError.SELF_TEST_FAILED),
+        0xFFFF_FFFF, (255, 255, 65535), 0x0080, **v1,
+    )  # fmt: skip
     ok = encode_frame(st_ok)
-
-    def recrc(b: bytes | bytearray) -> bytes:
-        b = bytearray(b)
-        struct.pack_into("<I", b, len(b) - 4, zlib.crc32(b[:-4]))
-        return bytes(b)
-
     bad_crc = bytearray(ok)
     bad_crc[24] ^= 0x10
-    v2 = bytearray(ok)
-    v2[0] = 2
+    v3 = bytearray(ok)
+    v3[0] = 2  # in version 1 days "an unknown version"; version 2 reads it as a status of the wrong size
     t7f = bytearray(ok)
     t7f[1] = 0x7F
     chan3 = bytearray(encode_frame(sum2))
@@ -149,67 +140,237 @@ def build_vectors() -> list[tuple[str, Frame | bytes, int | None, ErrorKind | No
         ("status_fault", st_fault, 15, None),
         ("bad_crc", bytes(bad_crc), None, ErrorKind.BAD_CRC),
         ("truncated", encode_frame(wrap)[:-10], None, ErrorKind.TRUNCATED),
-        ("unknown_version", recrc(v2), None, ErrorKind.UNKNOWN_VERSION),
-        ("unknown_type", recrc(t7f), None, ErrorKind.UNKNOWN_TYPE),
-        ("channels_vs_length", recrc(chan3), None, ErrorKind.MALFORMED),
-        ("trailing_bytes", recrc(trailing), None, ErrorKind.OVERSIZE),
+        ("unknown_version", _recrc(v3), None, ErrorKind.MALFORMED),
+        ("unknown_type", _recrc(t7f), None, ErrorKind.UNKNOWN_TYPE),
+        ("channels_vs_length", _recrc(chan3), None, ErrorKind.MALFORMED),
+        ("trailing_bytes", _recrc(trailing), None, ErrorKind.OVERSIZE),
     ]
+
+
+def _recrc(b: bytes | bytearray) -> bytes:
+    b = bytearray(b)
+    struct.pack_into("<I", b, len(b) - 4, zlib.crc32(b[:-4]))
+    return bytes(b)
+
+
+def _v2_vectors() -> list[tuple[str, AnyFrame | bytes, int | None, ErrorKind | None]]:
+    """Version-2 vectors: every frame type, every per-channel field, the edge cases of each."""
+    boot = 0x5EED_B007
+    period_ns = 1_570_796  # one revolution at 4000 rad/s
+    edges = np.arange(654_321, 800_000_000, period_ns, dtype=np.uint32)
+    default = AccelBlock(
+        41, 1_700_000_123_456, 5120.0, [0.00981, 1.0 / 7874.0], _samples(4096, 2, 11), 4000.0, edges,
+        int(Flag.TIME_SYNCED), boot_id=boot, node=3,
+        quantity=[Quantity.ACCELERATION, Quantity.DISPLACEMENT],  # an accelerometer and a proximity probe
+        group_delay_s=[38.0 / 5120.0, 0.0], delay_compensated=[False, True], clipped=[False, True],
+        sensor_fault=[SensorFault.NONE, SensorFault.NONE], samples_lost=3,
+    )  # fmt: skip
+    wrap = AccelBlock(
+        0xFFFF_FFFF, 2**64 - 1, 25600.0, [0.5], _samples(16, 1, 12), boot_id=0xFFFF_FFFF, node=254,
+        quantity=Quantity.VELOCITY, sensor_fault=SensorFault.OPEN,
+    )  # fmt: skip
+    four = AccelBlock(
+        7, 0, 10240.0, [0.01, 0.02, 0.04, 0.08], _samples(254, 4, 13), 12.5, np.zeros(0, np.uint32),
+        int(Flag.PHASE_LEAD | Flag.KP_FALLING_EDGE | Flag.REVERSE_ROTATION), boot_id=1,
+        group_delay_s=[1e-3, 2e-3, 0.0, 1.0], sensor_fault=[0, 1, 2, 3],
+    )  # fmt: skip
+    sum2 = Summary1X.from_phase_steps(
+        1000, 5_000_000, [0.25, 3.5e-5], [0, 65535], 314.159271, 0, boot_id=boot, node=3,
+        quantity=[Quantity.ACCELERATION, Quantity.DISPLACEMENT], group_delay_s=[38.0 / 5120.0, 0.0],
+        delay_compensated=[False, True], clipped=[False, True], window_s=0.8, revolutions=40, quality_pct=[97, 100],
+    )  # fmt: skip
+    sum1 = Summary1X(0, 2**48 - 1, [0.0], boot_id=1, window_s=1e-3, revolutions=0, quality_pct=0)
+    sum8 = Summary1X(
+        0xFFFF_FFFF, 123_456_789, [0.1 * (i + 1) for i in range(8)], [0.5 * i for i in range(8)], 4000.0,
+        int(Flag.TIME_SYNCED | Flag.PHASE_LEAD), boot_id=0x8000_0000, node=31,
+        quantity=[1, 2, 3, 1, 2, 3, 1, 2], group_delay_s=[i * 1e-4 for i in range(8)],
+        clipped=[i == 7 for i in range(8)], sensor_fault=[0] * 7 + [3], window_s=3600.0, revolutions=65535,
+        quality_pct=[0, 10, 20, 30, 40, 50, 60, 100],
+    )  # fmt: skip
+    st_ok = Status(1, 10_000_000, Health.OK, 0, 0, (2, 0, 0), int(Flag.TIME_SYNCED), boot_id=boot, node=3)
+    st_fault = Status(
+        0xFFFF_FFFE, 2**48 - 2, Health.FAULT, int(StatusError.SENSOR_FAULT | StatusError.SELF_TEST_FAILED),
+        0xFFFF_FFFF, (255, 255, 65535), 0x0080, boot_id=0xFFFF_FFFF, node=31, channel_faults=0x81,
+    )  # fmt: skip
+    info = DeviceInfo(
+        0, 1_000, "RIG-A-0007", (2, 0, 1),
+        (
+            ChannelInfo(
+                SensorType.IEPE_ACCELEROMETER, Quantity.ACCELERATION, 0.0102, Axis.RADIAL, 0.0, "AC-1234", "DE brg vert"
+            ),
+            ChannelInfo(
+                SensorType.PROXIMITY_PROBE, Quantity.DISPLACEMENT, 7874.0, Axis.RADIAL, 0.7853982, "PX-9",
+                "DE brg X 45deg",
+            ),
+        ),
+        5120.0, 4096, 60, boot_id=boot, node=3,
+    )  # fmt: skip
+    info8 = DeviceInfo(
+        0xFFFF_FFFF, 2**64 - 1, "", (0, 0, 0), tuple(ChannelInfo() for _ in range(8)), 1.0, 1, 0, 0xFF00, node=254
+    )
+    req = RequestDeviceInfo(5, 123, boot_id=0xC0FFEE, node=BROADCAST_NODE)
+    cfg = SetConfig(6, 124, 10240.0, 8192, boot_id=0xC0FFEE, node=3)
+    sync = TimeSync(7, 1_700_000_000_000_000, 1000, boot_id=0xC0FFEE)
+
+    ok = encode_frame(st_ok)
+    bad_crc = bytearray(ok)
+    bad_crc[30] ^= 0x10
+    v9 = bytearray(ok)
+    v9[0] = 9
+    t7f = bytearray(ok)
+    t7f[1] = 0x7F
+    reserved = bytearray(ok)
+    reserved[25] = 1  # reserved header byte
+    clip = bytearray(encode_frame(sum2))
+    clip[2] &= ~int(Flag.CLIPPED)  # the CLIPPED flag disagrees with channel 1's clipping bit
+    rate = bytearray(encode_frame(wrap))
+    struct.pack_into("<f", rate, 36, 3.4e38)  # implausible sample rate
+    late = bytearray(encode_frame(default))
+    struct.pack_into("<I", late, 48 + 24 + 4 * (edges.size - 1), 900_000_000)  # last edge after the block's end
+    node = bytearray(ok)
+    node[24] = 255  # the broadcast address is for host -> node frames only
+    return [
+        ("v2_accel_default", default, None, None),
+        ("v2_accel_wrap_1ch", wrap, None, None),
+        ("v2_accel_4ch_conventions", four, None, None),
+        ("v2_summary_2ch_kp", sum2, None, None),
+        ("v2_summary_1ch_bare", sum1, None, None),
+        ("v2_summary_8ch", sum8, None, None),
+        ("v2_status_ok", st_ok, None, None),
+        ("v2_status_fault", st_fault, None, None),
+        ("v2_device_info", info, None, None),
+        ("v2_device_info_8ch", info8, None, None),
+        ("v2_request_device_info", req, None, None),
+        ("v2_set_config", cfg, None, None),
+        ("v2_time_sync", sync, None, None),
+        ("v2_bad_crc", bytes(bad_crc), None, ErrorKind.BAD_CRC),
+        ("v2_truncated", encode_frame(wrap)[:-10], None, ErrorKind.TRUNCATED),
+        ("v2_unknown_version", _recrc(v9), None, ErrorKind.UNKNOWN_VERSION),
+        ("v2_unknown_type", _recrc(t7f), None, ErrorKind.UNKNOWN_TYPE),
+        ("v2_reserved_header", _recrc(reserved), None, ErrorKind.MALFORMED),
+        ("v2_clipped_disagrees", _recrc(clip), None, ErrorKind.MALFORMED),
+        ("v2_implausible_rate", _recrc(rate), None, ErrorKind.MALFORMED),
+        ("v2_edge_after_block", _recrc(late), None, ErrorKind.MALFORMED),
+        ("v2_broadcast_sender", _recrc(node), None, ErrorKind.MALFORMED),
+    ]
+
+
+def build_vectors() -> list[tuple[str, AnyFrame | bytes, int | None, ErrorKind | None]]:
+    """(name, frame or raw bytes, CAN node id, expected error kind) of every vector, both versions."""
+    return _v1_vectors() + _v2_vectors()
 
 
 def _f(x: float) -> str:
     return float(x).hex()
 
 
-def format_vec(name: str, item: Frame | bytes, node_id: int | None, error: ErrorKind | None) -> str:
-    """The .vec text of one vector."""
-    lines = [
-        "# firmware_protocol test vector, protocol version 1; floats are exact hex literals.",
-        "# Regenerate: python -m firmware_protocol.testvectors --write",
-        f"name {name}",
-    ]
-    if isinstance(item, bytes):
-        lines += ["type invalid", f"expect_error {error.value if error else ''}", "end", ""]
-        return "\n".join(lines)
-    lines += [
-        f"type {_TYPES[type(item)]}",
-        f"seq {item.seq}",
-        f"timestamp_us {item.timestamp_us}",
-        f"flags 0x{item.flags:04x}",
-    ]
-    if node_id is not None:
-        lines.append(f"node_id {node_id}")
-    if isinstance(item, AccelBlock):
-        lines.append(f"sample_rate_hz {_f(item.sample_rate_hz)}")
+def _hex_text(t: str) -> str:
+    return t.encode("ascii").hex() if t else "-"
+
+
+def _arr(key: str, values: Any, fmt: Any = str) -> str:
+    vals = list(values)
+    return f"{key} {len(vals)} " + " ".join(fmt(v) for v in vals)
+
+
+def _frame_lines(item: Any) -> list[str]:
+    """The .vec lines of a frame's fields (after type, seq, timestamp, flags, node_id)."""
+    lines: list[str] = []
+    v2 = item.version >= 2
+    if v2:
+        lines += [f"boot_id {item.boot_id}", f"node {item.node}"]
+    if isinstance(item, AccelBlock | Summary1X):
+        if isinstance(item, AccelBlock):
+            lines.append(f"sample_rate_hz {_f(item.sample_rate_hz)}")
         lines.append(f"speed_rad_s {'none' if item.speed_rad_s is None else _f(item.speed_rad_s)}")
-        lines.append(f"scale {item.channels} " + " ".join(_f(v) for v in item.scale))
-        e = item.keyphasor_ns
-        lines.append("keyphasor_ns none" if e is None else f"keyphasor_ns {e.size}")
-        if e is not None:
-            lines += [" ".join(str(int(v)) for v in e[i : i + 8]) for i in range(0, e.size, 8)]
-        lines.append(f"samples {item.samples_per_channel} {item.channels}")
-        flat = item.samples.reshape(-1)
-        lines += [" ".join(str(int(v)) for v in flat[i : i + 16]) for i in range(0, flat.size, 16)]
-    elif isinstance(item, Summary1X):
-        lines.append(f"speed_rad_s {'none' if item.speed_rad_s is None else _f(item.speed_rad_s)}")
-        lines.append(f"amplitude {item.channels} " + " ".join(_f(v) for v in item.amplitude))
-        steps = item.phase_steps
-        lines.append("phase_steps none" if steps is None else f"phase_steps {steps.size} " + " ".join(map(str, steps)))
-    else:
+        if isinstance(item, AccelBlock):
+            lines.append(_arr("scale", item.scale, _f))
+            e = item.keyphasor_ns
+            lines.append("keyphasor_ns none" if e is None else f"keyphasor_ns {e.size}")
+            if e is not None:
+                lines += [" ".join(str(int(v)) for v in e[i : i + 8]) for i in range(0, e.size, 8)]
+        else:
+            lines.append(_arr("amplitude", item.amplitude, _f))
+            steps = item.phase_steps
+            lines.append("phase_steps none" if steps is None else _arr("phase_steps", steps))
+        if v2:
+            lines += [
+                _arr("quantity", item.quantity),
+                _arr("group_delay_s", item.group_delay_s, _f),
+                _arr("delay_compensated", item.delay_compensated.astype(int)),
+                _arr("clipped", item.clipped.astype(int)),
+                _arr("sensor_fault", item.sensor_fault),
+            ]
+        if isinstance(item, AccelBlock):
+            if v2:
+                lines.append(f"samples_lost {item.samples_lost}")
+            lines.append(f"samples {item.samples_per_channel} {item.channels}")
+            flat = item.samples.reshape(-1)
+            lines += [" ".join(str(int(v)) for v in flat[i : i + 16]) for i in range(0, flat.size, 16)]
+        elif v2:
+            lines += [f"window_s {_f(item.window_s)}", f"revolutions {item.revolutions}"]
+            lines.append(_arr("quality_pct", item.quality_pct))
+    elif isinstance(item, Status):
         lines += [
             f"health {int(item.health)}",
             f"error_bits 0x{item.error_bits:04x}",
             f"dropped_samples {item.dropped_samples}",
             "firmware_version " + " ".join(map(str, item.firmware_version)),
         ]
+        if v2:
+            lines.append(f"channel_faults {item.channel_faults}")
+    elif isinstance(item, DeviceInfo):
+        lines += [
+            f"node_serial {_hex_text(item.node_serial)}",
+            "firmware_version " + " ".join(map(str, item.firmware_version)),
+            f"sample_rate_hz {_f(item.sample_rate_hz)}",
+            f"samples_per_channel {item.samples_per_channel}",
+            f"info_period_s {item.info_period_s}",
+            f"channel_info {len(item.channels)}",
+        ]
+        for ch in item.channels:
+            lines.append(
+                f"{int(ch.sensor_type)} {int(ch.quantity)} {int(ch.axis)} {_f(ch.sensitivity_v_per_unit)} "
+                f"{_f(ch.angle_rad)} {_hex_text(ch.sensor_serial)} {_hex_text(ch.location)}"
+            )
+    elif isinstance(item, SetConfig):
+        lines += [f"sample_rate_hz {_f(item.sample_rate_hz)}", f"samples_per_channel {item.samples_per_channel}"]
+    elif isinstance(item, TimeSync):
+        lines.append(f"sync_period_ms {item.sync_period_ms}")
+    return lines
+
+
+def format_vec(name: str, item: AnyFrame | bytes, node_id: int | None, error: ErrorKind | None) -> str:
+    """The .vec text of one vector (a version-1 vector has no ``version`` line)."""
+    version = 2 if name.startswith("v2_") else getattr(item, "version", 1)
+    lines = [
+        f"# firmware_protocol test vector, protocol version {version}; floats are exact hex literals.",
+        "# Regenerate: python -m firmware_protocol.testvectors --write",
+        f"name {name}",
+    ]
+    if isinstance(item, bytes):
+        lines += ["type invalid", f"expect_error {error.value if error else ''}", "end", ""]
+        return "\n".join(lines)
+    lines.append(f"type {_TYPES[type(item)]}")
+    if version >= 2:
+        lines.append(f"version {version}")
+    lines += [f"seq {item.seq}", f"timestamp_us {item.timestamp_us}", f"flags 0x{item.flags:04x}"]
+    if node_id is not None:
+        lines.append(f"node_id {node_id}")
+    lines += _frame_lines(item)
     lines += ["end", ""]
     return "\n".join(lines)
 
 
-def parse_vec(text: str) -> tuple[str, Frame | None, int | None, ErrorKind | None]:
-    """(name, frame, node_id, expected error) from .vec text; ValueError when malformed."""
+_COUNTED = {
+    "scale", "amplitude", "phase_steps", "keyphasor_ns", "quantity", "group_delay_s", "delay_compensated",
+    "clipped", "sensor_fault", "quality_pct",
+}  # fmt: skip
+
+
+def _tokens(text: str) -> dict[str, list[str]]:
     toks = iter([t for line in text.splitlines() if not line.lstrip().startswith("#") for t in line.split()])
     kv: dict[str, list[str]] = {}
-    counts = {"scale": 1, "amplitude": 1, "phase_steps": 1, "keyphasor_ns": 1, "firmware_version": 3}
     try:
         for key in toks:
             if key == "end":
@@ -217,15 +378,28 @@ def parse_vec(text: str) -> tuple[str, Frame | None, int | None, ErrorKind | Non
             if key == "samples":
                 n, c = int(next(toks)), int(next(toks))
                 kv[key] = [str(n), str(c)] + [next(toks) for _ in range(n * c)]
-            elif key in counts and key != "firmware_version":
+            elif key in _COUNTED:
                 first = next(toks)
                 kv[key] = [first] + ([] if first == "none" else [next(toks) for _ in range(int(first))])
             elif key == "firmware_version":
                 kv[key] = [next(toks) for _ in range(3)]
+            elif key == "channel_info":
+                first = next(toks)
+                kv[key] = [first] + [next(toks) for _ in range(7 * int(first))]
             else:
                 kv[key] = [next(toks)]
     except StopIteration as err:
         raise ValueError("vector text ends early") from err
+    return kv
+
+
+def _unhex_text(t: str) -> str:
+    return "" if t == "-" else bytes.fromhex(t).decode("ascii")
+
+
+def parse_vec(text: str) -> tuple[str, AnyFrame | None, int | None, ErrorKind | None]:
+    """(name, frame, node_id, expected error) from .vec text; ValueError when malformed."""
+    kv = _tokens(text)
     name, kind = kv["name"][0], kv["type"][0]
     if kind == "invalid":
         return name, None, None, ErrorKind(kv["expect_error"][0])
@@ -236,44 +410,75 @@ def parse_vec(text: str) -> tuple[str, Frame | None, int | None, ErrorKind | Non
     def opt_f(k: str) -> float | None:
         return None if kv[k][0] == "none" else float.fromhex(kv[k][0])
 
-    def arr(k: str) -> list[str]:
-        return kv[k][1:]
+    def arr(k: str, conv: Any = int) -> list[Any]:
+        return [conv(v) for v in kv[k][1:]]
 
+    version = i("version") if "version" in kv else 1
     node = int(kv["node_id"][0]) if "node_id" in kv else None
+    head = dict(version=version)
+    if version >= 2:
+        head |= dict(boot_id=i("boot_id"), node=i("node"))
+    chan: dict[str, Any] = {}
+    if version >= 2 and "quantity" in kv:
+        chan = dict(
+            quantity=arr("quantity"),
+            group_delay_s=arr("group_delay_s", float.fromhex),
+            delay_compensated=[bool(v) for v in arr("delay_compensated")],
+            clipped=[bool(v) for v in arr("clipped")],
+            sensor_fault=arr("sensor_fault"),
+        )
+    fw = tuple(int(v) for v in kv.get("firmware_version", ["0", "0", "0"]))
+    frame: AnyFrame
     if kind == "accel_block":
         n, c = int(kv["samples"][0]), int(kv["samples"][1])
         samples = np.array([int(v) for v in kv["samples"][2:]], dtype=np.int16).reshape(n, c)
-        kp = None if kv["keyphasor_ns"][0] == "none" else np.array([int(v) for v in arr("keyphasor_ns")], np.uint32)
-        frame: Frame = AccelBlock(
-            i("seq"),
-            i("timestamp_us"),
-            float.fromhex(kv["sample_rate_hz"][0]),
-            [float.fromhex(v) for v in arr("scale")],
-            samples,
-            opt_f("speed_rad_s"),
-            kp,
-            i("flags"),
-        )
+        kp = None if kv["keyphasor_ns"][0] == "none" else np.array(arr("keyphasor_ns"), np.uint32)
+        if version >= 2:
+            chan["samples_lost"] = i("samples_lost")
+        frame = AccelBlock(
+            i("seq"), i("timestamp_us"), float.fromhex(kv["sample_rate_hz"][0]), arr("scale", float.fromhex),
+            samples, opt_f("speed_rad_s"), kp, i("flags"), **head, **chan,
+        )  # fmt: skip
     elif kind == "summary_1x":
-        steps = None if kv["phase_steps"][0] == "none" else [int(v) for v in arr("phase_steps")]
+        steps = None if kv["phase_steps"][0] == "none" else arr("phase_steps")
+        if version >= 2:
+            chan |= dict(
+                window_s=float.fromhex(kv["window_s"][0]), revolutions=i("revolutions"), quality_pct=arr("quality_pct")
+            )
         frame = Summary1X.from_phase_steps(
-            i("seq"),
-            i("timestamp_us"),
-            [float.fromhex(v) for v in arr("amplitude")],
-            steps,
-            opt_f("speed_rad_s"),
-            i("flags"),
-        )
+            i("seq"), i("timestamp_us"), arr("amplitude", float.fromhex), steps, opt_f("speed_rad_s"), i("flags"),
+            **head, **chan,
+        )  # fmt: skip
     elif kind == "status":
-        fw = tuple(int(v) for v in kv["firmware_version"])
+        extra = dict(channel_faults=i("channel_faults")) if version >= 2 else {}
         frame = Status(
-            i("seq"),
-            i("timestamp_us"),
-            Health(i("health")),
-            i("error_bits"),
-            i("dropped_samples"),
-            (fw[0], fw[1], fw[2]),
-            i("flags"),
+            i("seq"), i("timestamp_us"), Health(i("health")), i("error_bits"), i("dropped_samples"),
+            (fw[0], fw[1], fw[2]), i("flags"), **head, **extra,
+        )  # fmt: skip
+    elif kind == "device_info":
+        raw = kv["channel_info"][1:]
+        chans = tuple(
+            ChannelInfo(
+                int(raw[k]), int(raw[k + 1]), float.fromhex(raw[k + 3]), int(raw[k + 2]), float.fromhex(raw[k + 4]),
+                _unhex_text(raw[k + 5]), _unhex_text(raw[k + 6]),
+            )  # fmt: skip
+            for k in range(0, len(raw), 7)
+        )
+        frame = DeviceInfo(
+            i("seq"), i("timestamp_us"), _unhex_text(kv["node_serial"][0]), (fw[0], fw[1], fw[2]), chans,
+            float.fromhex(kv["sample_rate_hz"][0]), i("samples_per_channel"), i("info_period_s"), i("flags"),
+            boot_id=i("boot_id"), node=i("node"),
+        )  # fmt: skip
+    elif kind == "request_device_info":
+        frame = RequestDeviceInfo(i("seq"), i("timestamp_us"), i("flags"), boot_id=i("boot_id"), node=i("node"))
+    elif kind == "set_config":
+        frame = SetConfig(
+            i("seq"), i("timestamp_us"), float.fromhex(kv["sample_rate_hz"][0]), i("samples_per_channel"), i("flags"),
+            boot_id=i("boot_id"), node=i("node"),
+        )  # fmt: skip
+    elif kind == "time_sync":
+        frame = TimeSync(
+            i("seq"), i("timestamp_us"), i("sync_period_ms"), i("flags"), boot_id=i("boot_id"), node=i("node")
         )
     else:
         raise ValueError(f"unknown vector type {kind!r}")
@@ -297,7 +502,7 @@ def write_vectors(directory: Path = VECTOR_DIR) -> list[Path]:
         raw = item if isinstance(item, bytes) else encode_frame(item)
         files[".frame"] = raw
         if not isinstance(item, bytes):
-            files[".wire"] = frame_to_wire(raw)
+            files[".wire"] = frame_to_wire(raw, leading_delimiter=item.version >= 2)
             if node is not None:
                 files[".can"] = _format_can(frame_to_can(item, node))
         for ext, content in files.items():

@@ -26,8 +26,8 @@ from firmware_protocol import (
 )
 from firmware_protocol.testvectors import load_vectors
 
-SUM = Summary1X(300, 123, [1.0, 2.0], [0.5, 1.0], 100.0)
-ST = Status(7, 99, Health.FAULT, 3, 4, (1, 2, 3))
+SUM = Summary1X(300, 123, [1.0, 2.0], [0.5, 1.0], 100.0, version=1)
+ST = Status(7, 99, Health.FAULT, 3, 4, (1, 2, 3), version=1)
 
 
 def test_arbitration_id_map() -> None:
@@ -41,11 +41,11 @@ def test_arbitration_id_map() -> None:
 
 
 def test_classic_can_limits() -> None:
-    block = AccelBlock(0, 0, 5120.0, [1.0], np.zeros((4, 1), np.int16))
+    block = AccelBlock(0, 0, 5120.0, [1.0], np.zeros((4, 1), np.int16), version=1)
     with pytest.raises(ValueError):
         frame_to_can(block, 1)  # blocks need CAN FD + ISO-TP
     with pytest.raises(ValueError):
-        frame_to_can(Status(0, 0, Health.OK, flags=0x100), 1)
+        frame_to_can(Status(0, 0, Health.OK, flags=0x100, version=1), 1)
     assert len(frame_to_can(SUM, 1)) == 4 and len(frame_to_can(ST, 1)) == 3
 
 

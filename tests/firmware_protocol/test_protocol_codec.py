@@ -61,6 +61,31 @@ def _recrc(raw: bytes | bytearray) -> bytes:
         dict(seq=1.5),
         dict(timestamp_us=-1),
         dict(samples=np.zeros((8192, 8), np.int16), scale=[1.0] * 8),  # > MAX_FRAME_BYTES
+        # finite but implausible (PROTOCOL.md 1.1)
+        dict(sample_rate_hz=1e-45),
+        dict(sample_rate_hz=3.4e38),
+        dict(speed_rad_s=1e30),
+        dict(speed_rad_s=-1.0),  # version 2 sends the magnitude; the direction is a flag
+        dict(scale=[0.01, 3e38]),
+        dict(scale=[0.01, 1e-20]),
+        dict(keyphasor_ns=[10, 5_000_000]),  # after the end of an 8-sample block (1.5625 ms)
+        dict(sample_rate_hz=1.0, samples=np.zeros((5, 2), np.int16), keyphasor_ns=[]),  # 5 s > u32 ns of edges
+        # version-2 fields
+        dict(quantity=[1, 4]),
+        dict(group_delay_s=[0.0, -1e-3]),
+        dict(group_delay_s=[0.0, 2.0]),
+        dict(group_delay_s=[1e-3, 0.0], delay_compensated=[True, False]),  # compensated means nothing is left
+        dict(sensor_fault=[0, 16]),
+        dict(clipped=[False, False], flags=int(Flag.CLIPPED)),
+        dict(samples_lost=9),  # more than the block holds
+        dict(node=255),  # the broadcast address is for host -> node frames
+        dict(boot_id=2**32),
+        dict(version=3),
+        # version 1 cannot carry them
+        dict(version=1, boot_id=1),
+        dict(version=1, quantity=[1, 3]),
+        dict(version=1, clipped=[True, False]),
+        dict(version=1, samples_lost=1),
     ],
 )
 def test_bad_block_arguments_raise_value_error(kw) -> None:
@@ -70,6 +95,14 @@ def test_bad_block_arguments_raise_value_error(kw) -> None:
 
 def test_bad_summary_and_status_arguments_raise_value_error() -> None:
     for call in (
+        lambda: Summary1X(0, 0, [1.0]),  # version 2 states its window
+        lambda: Summary1X(0, 0, [1.0], window_s=1e-6),
+        lambda: Summary1X(0, 0, [1.0], window_s=1.0, quality_pct=[101]),
+        lambda: Summary1X(0, 0, [1.0], window_s=1.0, revolutions=70000),
+        lambda: Summary1X(0, 0, [2e7], window_s=1.0),  # implausible amplitude
+        lambda: Summary1X(0, 0, [1.0], window_s=1.0, version=1),  # version 1 has no window
+        lambda: Status(0, 0, Health.OK, channel_faults=1, version=1),
+        lambda: Status(0, 0, Health.OK, channel_faults=256),
         lambda: Summary1X(0, 0, [-1.0]),
         lambda: Summary1X(0, 0, [1.0] * 9),
         lambda: Summary1X(0, 0, [1.0, 2.0], [0.0]),
@@ -86,13 +119,13 @@ def test_bad_summary_and_status_arguments_raise_value_error() -> None:
 
 def test_frames_are_immutable_and_hold_wire_precision() -> None:
     samples = np.arange(16, dtype=np.int16).reshape(8, 2)
-    b = _block(samples=samples, sample_rate_hz=1 / 3, speed_rad_s=0.1)
+    b = _block(samples=samples, sample_rate_hz=1000 / 3, speed_rad_s=0.1)
     samples[0, 0] = 99  # the caller's array is copied, not shared
     assert b.samples[0, 0] == 0 and not b.samples.flags.writeable
-    assert b.sample_rate_hz == float(np.float32(1 / 3))
+    assert b.sample_rate_hz == float(np.float32(1000 / 3))
     with pytest.raises(AttributeError):
         b.seq = 5  # type: ignore[misc]
-    s = Summary1X(0, 0, [1.0], [-np.pi / 2])
+    s = Summary1X(0, 0, [1.0], [-np.pi / 2], window_s=1.0)
     assert s.phase_steps[0] == 49152 and s.phase_rad[0] == pytest.approx(1.5 * np.pi)
 
 
@@ -114,21 +147,25 @@ def test_flags_round_trip_including_unknown_bits() -> None:
     assert decode_frame(raw).flags == 0x8004
 
 
-def test_header_counts_are_checked_against_the_length() -> None:
-    raw = bytearray(encode_frame(_block()))
-    struct.pack_into("<I", raw, 24, 9)  # samples_per_channel 8 -> 9, CRC fixed up
+@pytest.mark.parametrize(
+    ("version", "spc", "reserved", "scale"),
+    [(1, 24, 21, 36), (2, 32, 29, 48)],  # offsets of samples_per_channel, a reserved byte, scale[0]
+)
+def test_header_counts_are_checked_against_the_length(version: int, spc: int, reserved: int, scale: int) -> None:
+    raw = bytearray(encode_frame(_block(version=version)))
+    struct.pack_into("<I", raw, spc, 9)  # samples_per_channel 8 -> 9, CRC fixed up
     with pytest.raises(MalformedFrame):
         decode_frame(_recrc(raw))
-    raw = bytearray(encode_frame(_block()))
-    raw[21] = 1  # reserved byte
+    raw = bytearray(encode_frame(_block(version=version)))
+    raw[reserved] = 1
     with pytest.raises(MalformedFrame):
         decode_frame(_recrc(raw))
-    raw = bytearray(encode_frame(_block()))
-    struct.pack_into("<f", raw, 36, float("nan"))  # scale
+    raw = bytearray(encode_frame(_block(version=version)))
+    struct.pack_into("<f", raw, scale, float("nan"))
     with pytest.raises(MalformedFrame):
         decode_frame(_recrc(raw))
-    st = bytearray(encode_frame(Status(0, 0, Health.OK)))
-    st[1] = 1  # a 36-byte status read as a block: too short for a block header
+    st = bytearray(encode_frame(Status(0, 0, Health.OK, version=version)))
+    st[1] = 1  # a status read as a block: too short for a block header
     with pytest.raises(MalformedFrame):
         decode_frame(_recrc(st))
 
@@ -165,10 +202,12 @@ def test_error_tree() -> None:
 
 
 def test_sizes_and_baud_rate() -> None:
-    assert accel_block_size(2, 4096, 510) == 18472
-    # 2 ch x 4096 @ 5120 Hz streamed continuously (1.25 blocks/s), 8N1, worst-case COBS
+    assert accel_block_size(2, 4096, 510, version=1) == 18472
+    assert accel_block_size(2, 4096, 510) == 18472 + 8 + 2 * 8 + 4  # v2: longer header, 12-byte channel records
+    # 2 ch x 4096 @ 5120 Hz streamed continuously (1.25 blocks/s), 8N1, worst-case COBS, both delimiters
+    assert wire_size_max(18500) == 18500 + 73 + 2 and wire_size_max(18472, version=1) == 18472 + 73 + 1
     assert required_baud() == pytest.approx(wire_size_max(accel_block_size(2, 4096, 510)) * 1.25 * 10)
-    assert 230_000 < required_baud() < 235_000 < 921_600
+    assert 230_000 < required_baud(version=1) < required_baud() < 235_000 < 921_600
     assert required_baud(frames_per_s=1.0) < required_baud()
 
 

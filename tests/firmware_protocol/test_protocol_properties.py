@@ -13,13 +13,22 @@ from hypothesis.extra.numpy import arrays
 
 from firmware_protocol import (
     AccelBlock,
+    Axis,
+    ChannelInfo,
     ClassicCanAssembler,
     DecodeError,
+    DeviceInfo,
     Health,
+    HostMessage,
     NodeFrame,
+    Quantity,
+    RequestDeviceInfo,
+    SensorType,
+    SetConfig,
     Status,
     StreamDecoder,
     Summary1X,
+    TimeSync,
     decode_frame,
     encode_frame,
     encode_wire,
@@ -32,41 +41,105 @@ SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[Heal
 u32 = st.integers(0, 2**32 - 1)
 u64 = st.integers(0, 2**64 - 1)
 u16 = st.integers(0, 0xFFFF)
-extra_flags = st.integers(0, 0xFFFF).map(lambda f: f & ~0x3)
+extra_flags = st.integers(0, 0xFFFF).map(lambda f: f & ~0x7)  # CLIPPED comes from the channels
 f32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
-pos_f32 = st.floats(min_value=2.0**-100, max_value=2.0**100, width=32)
+versions = st.sampled_from([1, 2])
+rates = st.floats(min_value=1.0, max_value=1e6, width=32)
+
+
+def f32_between(lo: float, hi: float) -> st.SearchStrategy[float]:
+    """float32 values inside [lo, hi] (the bounds themselves need not be float32 numbers)."""
+    a, b = np.float32(lo), np.float32(hi)
+    a = a if float(a) >= lo else np.nextafter(a, np.float32(np.inf))  # compared in float64, not float32
+    b = b if float(b) <= hi else np.nextafter(b, np.float32(-np.inf))
+    return st.floats(min_value=float(a), max_value=float(b), width=32)
+
+
+scales = f32_between(1e-12, 1e3)
+text = st.text(st.characters(min_codepoint=0x20, max_codepoint=0x7E), max_size=16)
+
+
+def _speed(draw: st.DrawFn, version: int) -> float | None:
+    lo = 0.0 if version == 2 else -5e4
+    return draw(st.none() | st.floats(min_value=lo, max_value=5e4, width=32))
+
+
+@st.composite
+def _v2_channels(draw: st.DrawFn, c: int, version: int) -> dict:
+    if version == 1:
+        return dict(clipped=[draw(st.booleans())] * c)
+    comp = draw(st.lists(st.booleans(), min_size=c, max_size=c))
+    delays = [0.0 if k else draw(st.floats(0, 1.0, width=32)) for k in comp]
+    return dict(
+        boot_id=draw(u32),
+        node=draw(st.integers(0, 254)),
+        quantity=draw(st.lists(st.sampled_from(list(Quantity)), min_size=c, max_size=c)),
+        group_delay_s=delays,
+        delay_compensated=comp,
+        clipped=draw(st.lists(st.booleans(), min_size=c, max_size=c)),
+        sensor_fault=draw(st.lists(st.integers(0, 15), min_size=c, max_size=c)),
+    )
 
 
 @st.composite
 def accel_blocks(draw: st.DrawFn, max_samples: int = 48) -> AccelBlock:
+    version = draw(versions)
     c = draw(st.integers(1, MAX_CHANNELS))
     n = draw(st.integers(1, max_samples))
-    edges = draw(st.none() | st.lists(u32, unique=True, max_size=12).map(sorted))
+    rate = draw(rates)
+    span_ns = n * 1e9 / float(np.float32(rate))
+    kw = draw(_v2_channels(c, version))
+    edges = None
+    if span_ns <= 2**32 - 1 and draw(st.booleans()):
+        top = min(2**32 - 1, int(np.ceil(span_ns)) - 1)
+        edges = [e for e in sorted(draw(st.sets(st.integers(0, max(top, 0)), max_size=12))) if e < span_ns]
+    if version == 2:
+        kw["samples_lost"] = draw(st.integers(0, n))
     return AccelBlock(
         seq=draw(u32),
         timestamp_us=draw(u64),
-        sample_rate_hz=draw(pos_f32),
-        scale=draw(arrays(np.float32, c, elements=pos_f32)),
+        sample_rate_hz=rate,
+        scale=draw(arrays(np.float32, c, elements=scales)),
         samples=draw(arrays(np.int16, (n, c))),
-        speed_rad_s=draw(st.none() | f32),
+        speed_rad_s=_speed(draw, version),
         keyphasor_ns=None if edges is None else np.array(edges, dtype=np.uint32),
         flags=draw(extra_flags),
+        version=version,
+        **kw,
     )
 
 
 @st.composite
 def summaries(
-    draw: st.DrawFn, ts: st.SearchStrategy[int] = u64, flags: st.SearchStrategy[int] = extra_flags
+    draw: st.DrawFn,
+    ts: st.SearchStrategy[int] = u64,
+    flags: st.SearchStrategy[int] = extra_flags,
+    version: st.SearchStrategy[int] = versions,
 ) -> Summary1X:
+    v = draw(version)
     c = draw(st.integers(1, MAX_CHANNELS))
     phase = draw(st.none() | arrays(np.float64, c, elements=st.floats(-50, 50)))
     amp = draw(arrays(np.float32, c, elements=st.floats(0, 1e6, width=32)))
-    return Summary1X(draw(u32), draw(ts), amp, phase, draw(st.none() | f32), draw(flags))
+    kw = draw(_v2_channels(c, v))
+    if v == 2:
+        kw |= dict(
+            window_s=draw(f32_between(1e-3, 3600)),
+            revolutions=draw(u16),
+            quality_pct=draw(st.lists(st.integers(0, 100), min_size=c, max_size=c)),
+        )
+    return Summary1X(draw(u32), draw(ts), amp, phase, _speed(draw, v), draw(flags), version=v, **kw)
 
 
 @st.composite
-def statuses(draw: st.DrawFn, ts: st.SearchStrategy[int] = u64, flags: st.SearchStrategy[int] = u16) -> Status:
+def statuses(
+    draw: st.DrawFn,
+    ts: st.SearchStrategy[int] = u64,
+    flags: st.SearchStrategy[int] = u16,
+    version: st.SearchStrategy[int] = versions,
+) -> Status:
+    v = draw(version)
     fw = (draw(st.integers(0, 255)), draw(st.integers(0, 255)), draw(st.integers(0, 0xFFFF)))
+    kw = dict(boot_id=draw(u32), node=draw(st.integers(0, 254)), channel_faults=draw(st.integers(0, 255)))
     return Status(
         draw(u32),
         draw(ts),
@@ -75,10 +148,44 @@ def statuses(draw: st.DrawFn, ts: st.SearchStrategy[int] = u64, flags: st.Search
         draw(u32),
         fw,
         draw(flags),
+        version=v,
+        **(kw if v == 2 else {}),
     )
 
 
-frames = st.one_of(accel_blocks(), summaries(), statuses())
+@st.composite
+def device_infos(draw: st.DrawFn) -> DeviceInfo:
+    chans = draw(
+        st.lists(
+            st.builds(
+                ChannelInfo,
+                st.sampled_from(list(SensorType)),
+                st.sampled_from(list(Quantity)),
+                f32_between(1e-9, 1e9),
+                st.sampled_from(list(Axis)),
+                f32_between(0, 6.28),
+                text,
+                text,
+            ),
+            min_size=1,
+            max_size=MAX_CHANNELS,
+        )
+    )
+    return DeviceInfo(
+        draw(u32), draw(u64), draw(text), (1, 2, 3), tuple(chans), draw(rates), draw(st.integers(1, 65536)),
+        draw(u16), draw(u16), boot_id=draw(u32), node=draw(st.integers(0, 254)),
+    )  # fmt: skip
+
+
+host = dict(boot_id=u32, node=st.integers(0, 255))
+host_messages = st.one_of(
+    st.builds(RequestDeviceInfo, u32, u64, u16, **host),
+    st.builds(SetConfig, u32, u64, rates, st.integers(1, 65536), u16, **host),
+    st.builds(TimeSync, u32, u64, st.integers(1, 2**32 - 1), u16, **host),
+)
+
+
+frames = st.one_of(accel_blocks(), summaries(), statuses(), device_infos(), host_messages)
 
 
 @SETTINGS
@@ -107,8 +214,8 @@ def crc_valid_frames(draw: st.DrawFn) -> bytes:
     body = draw(st.binary(max_size=160))
     n = 20 + len(body) + 4
     head = COMMON_HEADER.pack(
-        draw(st.sampled_from([1, 1, 1, 2, 0, 255])),
-        draw(st.integers(0, 5)),
+        draw(st.sampled_from([1, 1, 1, 2, 2, 2, 0, 255])),
+        draw(st.sampled_from([0, 1, 2, 3, 4, 5, 0x81, 0x82, 0x83, 0x84])),
         draw(st.integers(0, 0xFFFF)),
         draw(st.sampled_from([n, n, n, n - 1, n + 1, 0, 2**32 - 1])),
         draw(u32),
@@ -166,7 +273,7 @@ def test_stream_of_any_bytes_never_raises_and_stays_bounded(data: bytes, max_fra
     dec = StreamDecoder(max_frame_bytes=max_frame)
     for i in range(0, len(data), 97):
         for item in dec.feed(data[i : i + 97]):
-            assert isinstance(item, DecodeError | AccelBlock | Summary1X | Status)
+            assert isinstance(item, DecodeError | AccelBlock | Summary1X | Status | DeviceInfo | HostMessage)
         assert dec.buffered_bytes <= dec.max_encoded_bytes
     assert dec.stats.bytes_in == len(data)
 
@@ -184,8 +291,8 @@ def test_a_damaged_frame_never_comes_out_as_another_frame(frame, data) -> None:
 
 can_ts = st.integers(0, 2**48 - 1)
 can_frames = st.one_of(
-    summaries(ts=can_ts, flags=st.integers(0, 0xFF).map(lambda f: f & ~0x3)),
-    statuses(ts=can_ts, flags=st.integers(0, 0xFF)),
+    summaries(ts=can_ts, flags=st.integers(0, 0xFF).map(lambda f: f & ~0x7), version=st.just(1)),
+    statuses(ts=can_ts, flags=st.integers(0, 0xFF), version=st.just(1)),
 )
 
 
@@ -215,4 +322,4 @@ def test_can_assembler_survives_any_messages(frame, noise) -> None:
 
 def test_timestamps_beyond_48_bits_do_not_fit_classic_can() -> None:
     with pytest.raises(ValueError):
-        frame_to_can(Status(0, 2**48, Health.OK), 1)
+        frame_to_can(Status(0, 2**48, Health.OK, version=1), 1)

@@ -12,6 +12,8 @@ from cobs.cobs import _cobs_py
 from firmware_protocol import (
     AccelBlock,
     CobsError,
+    CrcError,
+    DecodeError,
     ErrorKind,
     Health,
     OversizeFrame,
@@ -21,10 +23,13 @@ from firmware_protocol import (
     cobs_backend,
     encode_frame,
     encode_wire,
+    frame_to_wire,
 )
 
-ST = Status(3, 4, Health.DEGRADED, 1, 2, (1, 0, 0))
-BLOCK = AccelBlock(1, 2, 5120.0, [0.01], np.arange(-300, 300, dtype=np.int16).reshape(-1, 1))
+ST = Status(3, 4, Health.DEGRADED, 1, 2, (1, 0, 0), boot_id=9)
+BLOCK = AccelBlock(1, 2, 5120.0, [0.01], np.arange(-300, 300, dtype=np.int16).reshape(-1, 1), boot_id=9)
+ST_V1 = Status(3, 4, Health.DEGRADED, 1, 2, (1, 0, 0), version=1)
+BLOCK_V1 = AccelBlock(1, 2, 5120.0, [0.01], np.arange(-300, 300, dtype=np.int16).reshape(-1, 1), version=1)
 
 
 def test_frames_split_across_reads() -> None:
@@ -38,15 +43,26 @@ def test_frames_split_across_reads() -> None:
 
 
 def test_resynchronises_at_the_next_delimiter() -> None:
-    w = encode_wire(BLOCK)
+    w = encode_wire(BLOCK_V1)  # version 1: a delimiter after each frame only
     # a frame cut short by a sensor reset: the sender starts its next frame with a delimiter
-    stream = w[:100] + b"\x00" + w + b"\x13\x37\x00" + encode_wire(ST)
+    stream = w[:100] + b"\x00" + w + b"\x13\x37\x00" + encode_wire(ST_V1)
     out = StreamDecoder().feed(stream)
     assert [type(x) for x in out][1:] == [AccelBlock, CobsError, Status]
     assert isinstance(out[0], CobsError | TruncatedFrame)  # cut COBS data usually fails COBS itself
     # without that delimiter the cut frame swallows the next one, and only that one
-    out = StreamDecoder().feed(w[:100] + w + encode_wire(ST))
+    out = StreamDecoder().feed(w[:100] + w + encode_wire(ST_V1))
     assert [type(x) for x in out][-1] is Status and len(out) == 2
+
+
+def test_a_version_2_frame_right_after_line_noise_is_not_lost() -> None:
+    """Version 2 sends a delimiter before every frame: noise without a delimiter costs no frame."""
+    w = encode_wire(BLOCK)
+    assert w[:1] == w[-1:] == b"\x00"
+    noise = bytes(range(1, 200))  # no 0x00 in it, like most line noise
+    for lead in (noise, noise[:3], w[:100]):  # junk, a short burst, a frame cut short by a reset
+        out = StreamDecoder().feed(lead + w + noise[:7] + encode_wire(ST))
+        good = [x for x in out if not isinstance(x, DecodeError)]
+        assert good == [BLOCK, ST], [type(x).__name__ for x in out]
 
 
 def test_oversize_run_is_reported_once_and_discarded() -> None:
@@ -65,9 +81,33 @@ def test_oversize_run_is_reported_once_and_discarded() -> None:
 def test_empty_segments_are_idle_not_errors() -> None:
     dec = StreamDecoder()
     assert dec.feed(b"\x00\x00\x00" + encode_wire(ST) + b"\x00") == [ST]
-    assert dec.stats.empty_segments == 4 and dec.stats.total_errors == 0
+    assert dec.stats.empty_segments == 5 and dec.stats.total_errors == 0  # 3 idle, the leading one, 1 idle
     d = dec.stats.as_dict()
-    assert d["frames"] == 1 and d["bad_crc"] == 0 and d["bytes_in"] == 42
+    assert d["frames"] == 1 and d["bad_crc"] == 0 and d["bytes_in"] == 3 + 1 + 48 + 1 + 1 + 1
+
+
+def test_errors_are_small_values_and_bounded_per_feed() -> None:
+    """Kept errors pin no bytes (no traceback); one feed returns at most max_errors_per_feed of them."""
+    import gc
+    import sys
+
+    big = bytearray(encode_frame(AccelBlock(1, 2, 5120.0, [0.01] * 2, np.ones((4000, 2), np.int16), boot_id=1)))
+    big[100] ^= 1  # CRC error on a 16 kB frame
+    wire = frame_to_wire(bytes(big))
+    dec = StreamDecoder()
+    kept = [x for _ in range(20) for x in dec.feed(wire)]
+    assert all(isinstance(x, CrcError) for x in kept) and len(kept) == 20
+    for err in kept:
+        assert err.__traceback__ is None and err.__context__ is None and err.__cause__ is None
+        assert sys.getsizeof(err) + sys.getsizeof(str(err)) < 1000
+        assert not any(isinstance(r, bytes | bytearray) for r in gc.get_referents(err))
+    junk = b"\x01\x00" * 100_000  # 100,000 one-byte segments: each is a truncated frame
+    dec = StreamDecoder(max_errors_per_feed=10)
+    out = dec.feed(junk + encode_wire(ST))
+    assert len(out) == 11 and out[-1] == ST  # good frames always come back
+    assert dec.stats.errors[ErrorKind.TRUNCATED] == 100_000 and dec.stats.errors_not_returned == 99_990
+    with pytest.raises(ValueError):
+        StreamDecoder(max_errors_per_feed=-1)
 
 
 def test_pure_python_cobs_gives_the_same_results() -> None:

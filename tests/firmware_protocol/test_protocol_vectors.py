@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import pytest
@@ -21,13 +22,18 @@ from firmware_protocol import (
 from firmware_protocol.testvectors import VECTOR_DIR, load_vectors, write_vectors
 
 VECTORS = load_vectors()
+#: sha256 over the version-1 .frame/.wire/.can files as released (git show 078bb6b:firmware_protocol/vectors/...)
+V1_DIGEST = "343aabb536324b3cba4f63713be927fa825cb8ccc46c9c6415defdad41c2317a"
 GOOD = [v for v in VECTORS if v.frame is not None]
 BAD = [v for v in VECTORS if v.frame is None]
 
 
 def test_vector_set_is_complete() -> None:
-    kinds = {type(v.frame).__name__ for v in GOOD}
-    assert kinds == {"AccelBlock", "Summary1X", "Status"}
+    kinds = {(type(v.frame).__name__, v.frame.version) for v in GOOD}
+    assert kinds == {(k, 1) for k in ("AccelBlock", "Summary1X", "Status")} | {
+        (k, 2)
+        for k in ("AccelBlock", "Summary1X", "Status", "DeviceInfo", "RequestDeviceInfo", "SetConfig", "TimeSync")
+    }
     assert {v.expect_error for v in BAD} >= {
         ErrorKind.BAD_CRC,
         ErrorKind.TRUNCATED,
@@ -45,7 +51,7 @@ def test_vector_set_is_complete() -> None:
 def test_python_reproduces_vector(vec) -> None:
     assert encode_frame(vec.frame) == vec.frame_bytes
     assert decode_frame(vec.frame_bytes) == vec.frame
-    assert frame_to_wire(vec.frame_bytes) == vec.wire_bytes
+    assert frame_to_wire(vec.frame_bytes, leading_delimiter=vec.frame.version >= 2) == vec.wire_bytes
     assert StreamDecoder().feed(vec.wire_bytes) == [vec.frame]
     if vec.can is not None:
         assert frame_to_can(vec.frame, vec.node_id) == vec.can
@@ -68,11 +74,21 @@ def test_negative_vector_is_rejected_with_its_kind(vec) -> None:
 def test_unknown_version_and_type_carry_the_value() -> None:
     by = {v.name: v for v in BAD}
     with pytest.raises(UnknownVersion) as v:
-        decode_frame(by["unknown_version"].frame_bytes)
-    assert v.value.version == 2
-    with pytest.raises(UnknownFrameType) as t:
-        decode_frame(by["unknown_type"].frame_bytes)
-    assert t.value.frame_type == 0x7F
+        decode_frame(by["v2_unknown_version"].frame_bytes)
+    assert v.value.version == 9
+    for name in ("unknown_type", "v2_unknown_type"):
+        with pytest.raises(UnknownFrameType) as t:
+            decode_frame(by[name].frame_bytes)
+        assert t.value.frame_type == 0x7F
+
+
+def test_version_1_vectors_are_frozen() -> None:
+    """What deployed version-1 nodes send: bytes fixed when version 1 was released."""
+    digest = hashlib.sha256()
+    for p in sorted(VECTOR_DIR.iterdir()):
+        if not p.name.startswith("v2_") and p.suffix in (".frame", ".wire", ".can"):
+            digest.update(p.name.encode() + p.read_bytes())
+    assert digest.hexdigest() == V1_DIGEST
 
 
 def test_committed_vectors_match_the_generator(tmp_path: Path) -> None:
