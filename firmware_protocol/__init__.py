@@ -9,16 +9,16 @@ imports only numpy and cobs; ``firmware_protocol.isotp_link`` (can-isotp) and
 """
 
 from .canbus import (
+    DEFAULT_BASE,
     MAX_NODE_ID,
-    CanId,
+    CanIdV1,
     CanMessage,
     ClassicCanAssembler,
+    Mux,
     NodeFrame,
-    arbitration_id,
     frame_to_can,
-    split_arbitration_id,
-    status_to_can,
-    summary_to_can,
+    isotp_ids,
+    train_id,
 )
 from .codec import AnyFrame, decode_frame, encode_frame, frame_crc
 from .device import ChannelInfo, DeviceInfo, HostMessage, RequestDeviceInfo, SetConfig, TimeSync
@@ -124,14 +124,14 @@ __all__ = [
     "UnknownFrameType",
     "CobsError",
     "MalformedFrame",
+    "DEFAULT_BASE",
     "MAX_NODE_ID",
-    "CanId",
+    "CanIdV1",
+    "Mux",
     "CanMessage",
     "NodeFrame",
-    "arbitration_id",
-    "split_arbitration_id",
-    "summary_to_can",
-    "status_to_can",
+    "train_id",
+    "isotp_ids",
     "frame_to_can",
     "ClassicCanAssembler",
 ]

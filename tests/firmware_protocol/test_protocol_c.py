@@ -77,14 +77,14 @@ def test_c_constants_match_the_python_spec(harness: Path) -> None:
         "FP_MAX_CHANNELS": spec.MAX_CHANNELS,
         "FP_MAX_KEYPHASOR_EDGES": spec.MAX_KEYPHASOR_EDGES,
         "FP_PHASE_STEPS": spec.PHASE_STEPS,
-        "FP_CAN_MAX_NODE_ID": canbus.MAX_NODE_ID,
+        "FP_CAN_MAX_NODE_ID": canbus.V1_MAX_NODE_ID,
         "FP_WIRE_MAX(FP_MAX_FRAME_BYTES)": spec.wire_size_max(spec.MAX_FRAME_BYTES, version=1),
     }
     want |= {f"FP_TYPE_{t.name}": t.value for t in spec.FrameType}
     want |= {f"FP_FLAG_{f.name}": f.value for f in spec.Flag}
     want |= {f"FP_HEALTH_{h.name}": h.value for h in spec.Health}
     want |= {f"FP_ERR_{e.name}": e.value for e in spec.StatusError}
-    want |= {f"FP_CAN_{k.name}": k.value for k in canbus.CanId}
+    want |= {f"FP_CAN_{k.name}": k.value for k in canbus.CanIdV1}
     want = {k: v for k, v in want.items() if k in got}  # version-2 names: next commit
     assert {k: int(got[k]) for k in want} == want
     assert set(got) == set(want)  # nothing in the header that Python does not know

@@ -72,7 +72,7 @@ def _v2_channels(draw: st.DrawFn, c: int, version: int) -> dict:
     delays = [0.0 if k else draw(st.floats(0, 1.0, width=32)) for k in comp]
     return dict(
         boot_id=draw(u32),
-        node=draw(st.integers(0, 254)),
+        node=draw(st.integers(0, 31) | st.integers(0, 254)),  # CAN nodes are 0..31
         quantity=draw(st.lists(st.sampled_from(list(Quantity)), min_size=c, max_size=c)),
         group_delay_s=delays,
         delay_compensated=comp,
@@ -139,7 +139,8 @@ def statuses(
 ) -> Status:
     v = draw(version)
     fw = (draw(st.integers(0, 255)), draw(st.integers(0, 255)), draw(st.integers(0, 0xFFFF)))
-    kw = dict(boot_id=draw(u32), node=draw(st.integers(0, 254)), channel_faults=draw(st.integers(0, 255)))
+    node = draw(st.integers(0, 31) | st.integers(0, 254))
+    kw = dict(boot_id=draw(u32), node=node, channel_faults=draw(st.integers(0, 255)))
     return Status(
         draw(u32),
         draw(ts),
@@ -293,12 +294,15 @@ can_ts = st.integers(0, 2**48 - 1)
 can_frames = st.one_of(
     summaries(ts=can_ts, flags=st.integers(0, 0xFF).map(lambda f: f & ~0x7), version=st.just(1)),
     statuses(ts=can_ts, flags=st.integers(0, 0xFF), version=st.just(1)),
+    summaries(ts=can_ts, version=st.just(2)).filter(lambda f: f.node <= 31),  # v2: all 16 flag bits
+    statuses(ts=can_ts, version=st.just(2)).filter(lambda f: f.node <= 31),
 )
 
 
 @SETTINGS
 @given(can_frames, st.integers(0, 15))
 def test_classic_can_round_trip(frame, node) -> None:
+    node = frame.node if frame.version == 2 else node
     msgs = frame_to_can(frame, node)
     assert all(len(m.data) == 8 and m.arbitration_id < 0x800 for m in msgs)
     asm = ClassicCanAssembler()
@@ -314,8 +318,8 @@ def test_can_assembler_survives_any_messages(frame, noise) -> None:
     for arb, data in noise:
         for item in asm.feed(arb, data):
             assert isinstance(item, DecodeError | NodeFrame)
-    # after any noise, a complete train from a fresh node still comes through
-    msgs = frame_to_can(frame, 9)
+    # after any noise, a complete train still comes through
+    msgs = frame_to_can(frame, frame.node if frame.version == 2 else 9)
     out = [x for m in msgs for x in asm.feed(m.arbitration_id, m.data)]
     assert isinstance(out[-1], NodeFrame) and out[-1].frame == frame
 
