@@ -1,8 +1,10 @@
 """The C99 encoder (firmware_protocol/c/fp_protocol.h) against the shared vectors.
 
-Compiles tests/firmware_protocol/fp_vector_check.c with the system C compiler (strict
-warnings as errors, sanitizers where available) and checks that the bytes it produces equal
-the committed vectors and the Python encoder's, and that the Python decoder reads them back.
+Compiles tests/firmware_protocol/fp_vector_check.c with the system C compiler, strict
+warnings as errors, at -O1 with AddressSanitizer/UBSan and at -O0, -O2 and -Os (gcc's
+-Wmaybe-uninitialized shows only when optimising, and sanitizers hide it), and checks that
+the bytes it produces equal the committed vectors of both versions and the Python
+encoder's, and that the Python decoder reads them back.
 """
 
 from __future__ import annotations
@@ -18,12 +20,27 @@ from cobs import cobs
 
 import firmware_protocol.canbus as canbus
 import firmware_protocol.spec as spec
-from firmware_protocol import ClassicCanAssembler, StreamDecoder, decode_frame, encode_frame
+from firmware_protocol import (
+    ClassicCanAssembler,
+    RequestDeviceInfo,
+    SetConfig,
+    StreamDecoder,
+    TimeSync,
+    decode_frame,
+    encode_frame,
+)
 from firmware_protocol.testvectors import VECTOR_DIR, load_vectors
 
 HERE = Path(__file__).parent
 HEADER_DIR = VECTOR_DIR.parent / "c"
-VECTORS = [v for v in load_vectors() if not v.name.startswith("v2_")]  # the C encoder speaks version 1 so far
+VECTORS = load_vectors()
+HOST_TYPES = (RequestDeviceInfo, SetConfig, TimeSync)
+BUILDS = {
+    "asan-O1": ["-O1", "-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all"],
+    "O0": ["-O0"],
+    "O2": ["-O2"],
+    "Os": ["-Os"],
+}
 WARNINGS = [
     "-std=c99",
     "-Wall",
@@ -44,19 +61,19 @@ def _compiler() -> str | None:
     return None
 
 
-@pytest.fixture(scope="module")
-def harness(tmp_path_factory: pytest.TempPathFactory) -> Path:
+@pytest.fixture(scope="module", params=list(BUILDS))
+def harness(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Path:
     cc = _compiler()
     if cc is None:
         pytest.skip("no C compiler (cc/gcc/clang or $CC) on this machine: the C encoder is not checked")
-    exe = tmp_path_factory.mktemp("fp_c") / "fp_vector_check"
-    base = [cc, *WARNINGS, "-I", str(HEADER_DIR), str(HERE / "fp_vector_check.c"), "-o", str(exe)]
-    # sanitizers catch out-of-bounds writes in the encoder; fall back where they are not installed
-    for extra in (["-O1", "-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all"], ["-O2"]):
-        proc = subprocess.run(base[:1] + extra + base[1:], capture_output=True, text=True, timeout=120)
-        if proc.returncode == 0 and subprocess.run([str(exe), "--constants"], capture_output=True).returncode == 0:
-            return exe
-    pytest.fail(f"fp_vector_check.c does not compile cleanly:\n{proc.stderr}")
+    exe = tmp_path_factory.mktemp("fp_c") / f"fp_vector_check_{request.param}"
+    src = HERE / "fp_vector_check.c"
+    cmd = [cc, *BUILDS[request.param], *WARNINGS, "-I", str(HEADER_DIR), str(src), "-o", str(exe)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    if proc.returncode != 0 and request.param.startswith("asan") and "sanitize" in proc.stderr:
+        pytest.skip(f"sanitizer runtime not installed: {proc.stderr.strip().splitlines()[-1]}")
+    assert proc.returncode == 0, f"fp_vector_check.c does not compile cleanly at {request.param}:\n{proc.stderr}"
+    return exe
 
 
 def _run(exe: Path, *args: str, stdin: str | None = None) -> subprocess.CompletedProcess[str]:
@@ -64,44 +81,113 @@ def _run(exe: Path, *args: str, stdin: str | None = None) -> subprocess.Complete
 
 
 def test_c_constants_match_the_python_spec(harness: Path) -> None:
-    got = dict(line.split() for line in _run(harness, "--constants").stdout.splitlines())
-    want = {
-        "FP_PROTOCOL_VERSION": 1,  # the C encoder writes version 1 until its version-2 commit
+    got = dict(line.rsplit(" ", 1) for line in _run(harness, "--constants").stdout.splitlines())
+    want: dict[str, float] = {
+        "FP_PROTOCOL_VERSION": spec.PROTOCOL_VERSION,
         "FP_COMMON_HEADER_SIZE": spec.COMMON_HEADER_SIZE,
+        "FP_COMMON_HEADER_V2_SIZE": spec.COMMON_HEADER_V2_SIZE,
         "FP_CRC_SIZE": spec.CRC_SIZE,
-        "FP_ACCEL_FIXED_SIZE": spec.ACCEL_FIXED_SIZE,
-        "FP_SUMMARY_FIXED_SIZE": spec.SUMMARY_FIXED_SIZE,
-        "FP_SUMMARY_CHANNEL_SIZE": spec.SUMMARY_CHANNEL_SIZE,
-        "FP_STATUS_SIZE": spec.STATUS_SIZE,
+        "FP_ACCEL_FIXED_SIZE": spec.ACCEL_FIXED_SIZE_V2,
+        "FP_ACCEL_CHANNEL_SIZE": spec.ACCEL_CHANNEL_V2_SIZE,
+        "FP_SUMMARY_FIXED_SIZE": spec.SUMMARY_FIXED_SIZE_V2,
+        "FP_SUMMARY_CHANNEL_SIZE": spec.SUMMARY_CHANNEL_V2_SIZE,
+        "FP_STATUS_SIZE": spec.STATUS_SIZE_V2,
+        "FP_DEVICE_INFO_FIXED_SIZE": spec.DEVICE_INFO_FIXED_SIZE,
+        "FP_DEVICE_INFO_CHANNEL_SIZE": spec.DEVICE_INFO_CHANNEL_SIZE,
+        "FP_TEXT_SIZE": spec.TEXT_FIELD_BYTES,
+        "FP_ACCEL_FIXED_SIZE_V1": spec.ACCEL_FIXED_SIZE,
+        "FP_SUMMARY_FIXED_SIZE_V1": spec.SUMMARY_FIXED_SIZE,
+        "FP_SUMMARY_CHANNEL_SIZE_V1": spec.SUMMARY_CHANNEL_SIZE,
+        "FP_STATUS_SIZE_V1": spec.STATUS_SIZE,
         "FP_MAX_FRAME_BYTES": spec.MAX_FRAME_BYTES,
         "FP_MAX_CHANNELS": spec.MAX_CHANNELS,
         "FP_MAX_KEYPHASOR_EDGES": spec.MAX_KEYPHASOR_EDGES,
         "FP_PHASE_STEPS": spec.PHASE_STEPS,
-        "FP_CAN_MAX_NODE_ID": canbus.V1_MAX_NODE_ID,
-        "FP_WIRE_MAX(FP_MAX_FRAME_BYTES)": spec.wire_size_max(spec.MAX_FRAME_BYTES, version=1),
+        "FP_MAX_NODE_ADDRESS": spec.MAX_NODE_ADDRESS,
+        "FP_BROADCAST_NODE": spec.BROADCAST_NODE,
+        "FP_MAX_QUALITY_PCT": spec.MAX_QUALITY_PCT,
+        "FP_SAMPLE_RATE_MIN_HZ": spec.SAMPLE_RATE_RANGE_HZ[0],
+        "FP_SAMPLE_RATE_MAX_HZ": spec.SAMPLE_RATE_RANGE_HZ[1],
+        "FP_MAX_SPEED_RAD_S": spec.MAX_SPEED_RAD_S,
+        "FP_SCALE_MIN": spec.SCALE_RANGE[0],
+        "FP_SCALE_MAX": spec.SCALE_RANGE[1],
+        "FP_MAX_AMPLITUDE": spec.MAX_AMPLITUDE,
+        "FP_MAX_GROUP_DELAY_S": spec.MAX_GROUP_DELAY_S,
+        "FP_WINDOW_MIN_S": spec.WINDOW_RANGE_S[0],
+        "FP_WINDOW_MAX_S": spec.WINDOW_RANGE_S[1],
+        "FP_SENSITIVITY_MIN": spec.SENSITIVITY_RANGE[0],
+        "FP_SENSITIVITY_MAX": spec.SENSITIVITY_RANGE[1],
+        "FP_MAX_EDGE_SPAN_NS": spec.MAX_EDGE_SPAN_NS,
+        "FP_CAN_BASE_DEFAULT": canbus.DEFAULT_BASE,
+        "FP_CAN_MAX_NODE_ID": canbus.MAX_NODE_ID,
+        "FP_CAN_ISOTP_NODE_TX_OFFSET": 0x20,
+        "FP_CAN_ISOTP_HOST_TX_OFFSET": 0x40,
+        "FP_CAN_V1_MAX_NODE_ID": canbus.V1_MAX_NODE_ID,
+        "FP_WIRE_MAX(FP_MAX_FRAME_BYTES)": spec.wire_size_max(spec.MAX_FRAME_BYTES),
+        "FP_WIRE_MAX_V1(FP_MAX_FRAME_BYTES)": spec.wire_size_max(spec.MAX_FRAME_BYTES, version=1),
     }
     want |= {f"FP_TYPE_{t.name}": t.value for t in spec.FrameType}
     want |= {f"FP_FLAG_{f.name}": f.value for f in spec.Flag}
     want |= {f"FP_HEALTH_{h.name}": h.value for h in spec.Health}
     want |= {f"FP_ERR_{e.name}": e.value for e in spec.StatusError}
-    want |= {f"FP_CAN_{k.name}": k.value for k in canbus.CanIdV1}
-    want = {k: v for k, v in want.items() if k in got}  # version-2 names: next commit
-    assert {k: int(got[k]) for k in want} == want
-    assert set(got) == set(want)  # nothing in the header that Python does not know
+    want |= {f"FP_QUANTITY_{q.name}": q.value for q in spec.Quantity}
+    want |= {f"FP_CH_{c.name}": c.value for c in spec.ChannelFlag}
+    want |= {f"FP_FAULT_{c.name}": c.value for c in spec.SensorFault}
+    want |= {f"FP_SENSOR_{c.name}": c.value for c in spec.SensorType}
+    want |= {f"FP_AXIS_{c.name}": c.value for c in spec.Axis}
+    want |= {f"FP_MUX_{k}": v for k, v in vars(canbus.Mux).items() if k.isupper()}
+    want |= {f"FP_CAN_V1_{k.name}": k.value for k in canbus.CanIdV1}
+    assert {k: float(got[k]) for k in want} == {k: float(v) for k, v in want.items()}
+    sizes = {"sizeof(fp_cobs_stream_t)", "sizeof(void*)"}
+    assert set(got) == set(want) | sizes  # nothing in the header that Python does not know
+    # the header's comment states the COBS stream state's size: 280 bytes with 8-byte pointers, 268 with 4
+    assert int(got["sizeof(fp_cobs_stream_t)"]) == {8: 280, 4: 268}[int(got["sizeof(void*)"])]
+
+
+def test_c_refuses_misuse_and_implausible_values(harness: Path) -> None:
+    proc = _run(harness, "--misuse")
+    checks = [line for line in proc.stdout.splitlines() if line.startswith("CHECK ")]
+    assert proc.returncode == 0 and len(checks) == 15 and all(c.endswith(" OK") for c in checks), proc.stdout
+
+
+@pytest.mark.parametrize("opt", ["-O0", "-O1", "-O2", "-O3", "-Os"])
+def test_a_three_line_caller_builds_warning_free(opt: str, tmp_path: Path) -> None:
+    """The defect of version 1: -Wmaybe-uninitialized in fp_encode_accel_block from -O1 on."""
+    cc = _compiler()
+    if cc is None:
+        pytest.skip("no C compiler")
+    src = tmp_path / "caller.c"
+    src.write_text(
+        '#include "fp_protocol.h"\n'
+        "size_t f(const fp_accel_block_t *b, uint8_t *o, size_t n);\n"
+        "size_t f(const fp_accel_block_t *b, uint8_t *o, size_t n) { return fp_encode_accel_block(b, o, n); }\n"
+    )
+    cmd = [cc, opt, *WARNINGS, "-I", str(HEADER_DIR), "-c", str(src), "-o", str(tmp_path / "caller.o")]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
 
 
 @pytest.mark.parametrize("vec", [v for v in VECTORS if v.frame is not None], ids=lambda v: v.name)
-def test_c_encoder_matches_vector(harness: Path, vec) -> None:
+def test_c_matches_vector(harness: Path, vec) -> None:
     proc = _run(harness, str(VECTOR_DIR), vec.name)
     lines = proc.stdout.splitlines()
     checks = [line for line in lines if line.startswith("CHECK ")]
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert checks and all(line.endswith(" OK") for line in checks), checks
+    if isinstance(vec.frame, HOST_TYPES):  # the node decodes what the host sent
+        f = vec.frame
+        host = next(line for line in lines if line.startswith("HOST ")).split()[1:]
+        rate = getattr(f, "sample_rate_hz", 0.0)
+        ftype = {RequestDeviceInfo: 0x81, SetConfig: 0x82, TimeSync: 0x83}[type(f)]
+        assert host[:6] == [str(v) for v in (ftype, f.seq, f.timestamp_us, f.boot_id, f.node, f.flags)]
+        assert float(host[6]) == pytest.approx(rate, rel=1e-8)
+        assert int(host[7]) == getattr(f, "samples_per_channel", 0) and int(host[8]) == getattr(f, "sync_period_ms", 0)
+        return
     out = {line.split(" ", 1)[0]: line.split(" ", 1)[1] for line in lines if line.startswith(("FRAME ", "WIRE "))}
     c_frame, c_wire = bytes.fromhex(out["FRAME"]), bytes.fromhex(out["WIRE"])
     assert c_frame == vec.frame_bytes == encode_frame(vec.frame)
     assert decode_frame(c_frame) == vec.frame  # the Python decoder reads the C bytes back exactly
-    assert StreamDecoder().feed(c_wire) == [vec.frame]
+    assert c_wire == vec.wire_bytes and StreamDecoder().feed(c_wire) == [vec.frame]
     can_lines = [line.split() for line in lines if line.startswith("CAN ")]
     if vec.can is not None:
         asm = ClassicCanAssembler()
@@ -138,8 +224,54 @@ def test_c_cobs_is_byte_identical_to_the_cobs_package(harness: Path) -> None:
     proc = _run(harness, "--cobs", stdin="".join(x.hex() + "\n" for x in inputs))
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
-    assert len(lines) == 2 * len(inputs)
+    assert len(lines) == 3 * len(inputs)
     for i, x in enumerate(inputs):
         want = cobs.encode(x).hex() + "00"
-        assert lines[2 * i] == "ONESHOT " + want, (i, len(x))
-        assert lines[2 * i + 1] == "STREAM " + want, (i, len(x))
+        assert lines[3 * i] == "ONESHOT " + want, (i, len(x))
+        assert lines[3 * i + 1] == "STREAM " + want, (i, len(x))
+        assert lines[3 * i + 2] == "DECODE " + x.hex(), (i, len(x))  # the node's decoder undoes it
+
+
+def test_c_cobs_decoder_refuses_what_the_cobs_package_refuses(tmp_path: Path) -> None:
+    """fp_cobs_decode (the node's receive side) against cobs.decode on damaged segments."""
+    cc = _compiler()
+    if cc is None:
+        pytest.skip("no C compiler")
+    src = tmp_path / "dec.c"
+    src.write_text(
+        '#include "fp_protocol.h"\n#include <stdio.h>\n'
+        "static uint8_t in[4096], out[4096];\n"
+        "int main(void) {\n"
+        "    char line[8300];\n"
+        "    while (fgets(line, sizeof line, stdin)) {\n"
+        "        size_t n = 0, k, got = 0;\n"
+        "        unsigned v;\n"
+        '        for (k = 0; sscanf(line + 2 * k, "%2x", &v) == 1; k++) in[n++] = (uint8_t)v;\n'
+        "        if (!fp_cobs_decode(in, n, out, sizeof out, &got)) { puts(\"BAD\"); continue; }\n"
+        '        for (k = 0; k < got; k++) printf("%02x", out[k]);\n'
+        '        puts("");\n'
+        "    }\n"
+        "    return 0;\n"
+        "}\n"
+    )
+    exe = tmp_path / "dec"
+    cmd = [cc, "-O2", *WARNINGS, "-I", str(HEADER_DIR), str(src), "-o", str(exe)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    rnd = random.Random(11)
+    segs = []
+    for _ in range(300):
+        seg = bytearray(cobs.encode(rnd.randbytes(rnd.randint(0, 700))))
+        for _ in range(rnd.randint(0, 2)):  # damage: a changed code or data byte (never 0x00: a delimiter)
+            if seg:
+                seg[rnd.randrange(len(seg))] = rnd.randint(1, 255)
+        if rnd.random() < 0.2 and len(seg) > 1:
+            del seg[rnd.randrange(len(seg)) :]
+        segs.append(bytes(seg))
+    proc = subprocess.run([str(exe)], input="".join(s.hex() + "\n" for s in segs), capture_output=True, text=True)
+    for seg, line in zip(segs, proc.stdout.splitlines(), strict=True):
+        try:
+            want = cobs.decode(seg).hex()
+        except cobs.DecodeError:
+            want = "BAD"
+        assert line == want, seg.hex()
