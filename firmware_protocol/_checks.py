@@ -7,6 +7,7 @@ frame object holds exactly what goes on the wire.
 
 from __future__ import annotations
 
+import functools
 import math
 import operator
 from typing import Any
@@ -73,6 +74,10 @@ def readonly(a: Any, dtype: np.dtype | type, name: str, ndim: int) -> np.ndarray
         raise ValueError(f"{name} must be {ndim}-D, got shape {arr.shape}")
     if arr.dtype != dtype or not arr.flags.c_contiguous or arr.flags.writeable:
         target = np.dtype(dtype)
+        if arr.dtype == target:  # a view (e.g. a field of the decoded bytes) or a writeable array: copy only
+            arr = np.array(arr, order="C")
+            arr.flags.writeable = False
+            return arr
         if arr.size and (arr.dtype.kind not in "iufb" or (target.kind != "f" and arr.dtype.kind == "f")):
             raise ValueError(f"{name} must be {target.name}, got {arr.dtype}")
         if target.kind in "iu" and arr.size:
@@ -86,11 +91,19 @@ def readonly(a: Any, dtype: np.dtype | type, name: str, ndim: int) -> np.ndarray
     return arr
 
 
+@functools.lru_cache(maxsize=256)
+def _constant(dtype: str, channels: int, value: Any) -> np.ndarray:
+    """A shared read-only (channels,) array of ``value``: defaults cost no allocation per frame."""
+    arr = np.full(channels, value, dtype=dtype)
+    arr.flags.writeable = False
+    return arr
+
+
 def channel_array(a: Any, dtype: np.dtype | type, name: str, channels: int, default: Any) -> np.ndarray:
     """A read-only (channels,) array; ``None`` gives ``default`` on every channel."""
     if a is None:
-        a = np.full(channels, default, dtype=dtype)
-    elif np.ndim(a) == 0:  # one value for every channel; readonly() checks it fits the dtype
+        return _constant(np.dtype(dtype).str, channels, default)
+    if np.ndim(a) == 0:  # one value for every channel; readonly() checks it fits the dtype
         a = np.full(channels, a)
     arr = readonly(a, dtype, name, 1)
     if arr.shape != (channels,):

@@ -49,6 +49,7 @@ __all__ = ["AccelBlock", "Summary1X", "Status", "Frame", "FrameEq"]
 _PHASE_STEP_RAD = 2.0 * math.pi / PHASE_STEPS
 _CLIPPED = int(Flag.CLIPPED)
 _MAX_FAULT = 15  # fault codes are 4 bits on classic CAN; 4..15 reserved for later versions
+_QUANTITIES = frozenset(int(q) for q in Quantity)
 
 
 class FrameEq:
@@ -96,43 +97,40 @@ class _Channels:
     """Per-channel version-2 fields shared by blocks and summaries (set in __post_init__)."""
 
     def _init_channels(self, channels: int) -> None:
+        # the arrays hold <= 8 values: checks on Python lists beat numpy reductions per frame
         set_ = object.__setattr__
         version = self.version  # type: ignore[attr-defined]
         quantity = channel_array(self.quantity, np.uint8, "quantity", channels, Quantity.ACCELERATION)  # type: ignore[attr-defined]
-        if not np.all(np.isin(quantity, [int(q) for q in Quantity])):
-            raise ValueError(f"quantity {quantity.tolist()}: each must be a Quantity (1, 2 or 3)")
         delay = channel_array(self.group_delay_s, np.float32, "group_delay_s", channels, 0.0)  # type: ignore[attr-defined]
-        d64 = delay.astype(np.float64)
-        if not np.all(np.isfinite(d64)) or np.any(d64 < 0) or np.any(d64 > MAX_GROUP_DELAY_S):
-            raise ValueError(f"group_delay_s {delay.tolist()} must be finite, in 0..{MAX_GROUP_DELAY_S} s")
         comp = channel_array(self.delay_compensated, np.bool_, "delay_compensated", channels, False)  # type: ignore[attr-defined]
-        if np.any(comp & (delay != 0)):
-            raise ValueError("a channel with delay_compensated has group_delay_s = 0 (nothing left to compensate)")
         fault = channel_array(self.sensor_fault, np.uint8, "sensor_fault", channels, SensorFault.NONE)  # type: ignore[attr-defined]
-        if np.any(fault > _MAX_FAULT):
-            raise ValueError(f"sensor_fault {fault.tolist()}: codes are 0..{_MAX_FAULT}")
         flags = self.flags  # type: ignore[attr-defined]
-        if self.clipped is None:  # type: ignore[attr-defined]
-            clipped = channel_array(bool(flags & _CLIPPED), np.bool_, "clipped", channels, False)
-        else:
-            clipped = channel_array(self.clipped, np.bool_, "clipped", channels, False)  # type: ignore[attr-defined]
-            if version == 1 and clipped.any() != clipped.all():
+        given = self.clipped  # type: ignore[attr-defined]
+        clip_in = bool(flags & _CLIPPED) if given is None else given
+        clipped = channel_array(clip_in, np.bool_, "clipped", channels, False)
+        q, d, c, f, k = quantity.tolist(), delay.tolist(), comp.tolist(), fault.tolist(), clipped.tolist()
+        if not all(x in _QUANTITIES for x in q):
+            raise ValueError(f"quantity {q}: each must be a Quantity (1, 2 or 3)")
+        if not all(0.0 <= x <= MAX_GROUP_DELAY_S for x in d):  # NaN fails the comparison too
+            raise ValueError(f"group_delay_s {d} must be finite, in 0..{MAX_GROUP_DELAY_S} s")
+        if any(ci and di != 0.0 for ci, di in zip(c, d, strict=True)):
+            raise ValueError("a channel with delay_compensated has group_delay_s = 0 (nothing left to compensate)")
+        if max(f) > _MAX_FAULT:
+            raise ValueError(f"sensor_fault {f}: codes are 0..{_MAX_FAULT}")
+        if given is not None:
+            if version == 1 and any(k) != all(k):
                 raise ValueError("version 1 has one CLIPPED flag per frame, not per channel")
-            if flags & _CLIPPED and not clipped.any():
+            if flags & _CLIPPED and not any(k):
                 raise ValueError("flags has CLIPPED but no channel is clipped")
-        if version == 1:
+        if version == 1 and (any(x != Quantity.ACCELERATION for x in q) or any(d) or any(c) or any(f)):
             # a v1 CLIPPED flag says "some channel", so every channel is marked as possibly clipped
-            if np.any(quantity != Quantity.ACCELERATION) or np.any(delay) or np.any(comp) or np.any(fault):
-                raise ValueError("version 1 carries acceleration channels only, without delay or fault fields")
-        set_(self, "flags", flags | (_CLIPPED if clipped.any() else 0))
-        for name, arr in (
-            ("quantity", quantity),
-            ("group_delay_s", delay),
-            ("delay_compensated", comp),
-            ("sensor_fault", fault),
-            ("clipped", clipped),
-        ):
-            set_(self, name, arr)
+            raise ValueError("version 1 carries acceleration channels only, without delay or fault fields")
+        set_(self, "flags", flags | (_CLIPPED if any(k) else 0))
+        set_(self, "quantity", quantity)
+        set_(self, "group_delay_s", delay)
+        set_(self, "delay_compensated", comp)
+        set_(self, "sensor_fault", fault)
+        set_(self, "clipped", clipped)
 
     def _init_header(self) -> None:
         set_ = object.__setattr__
