@@ -161,7 +161,7 @@ def test_python_can_virtual_bus_with_1x_summaries(tmp_path, model):
                 w = rng.uniform(1000, 3500)
                 amp_um, _ = model.predict(TRUTH, w)
                 amp_acc = amp_um * 1e-6 * w**2 + rng.normal(0, 1e-3, 2)
-                s = Summary1X(k, k * 800_000, amp_acc, rng.uniform(0, 6, 2), w)
+                s = Summary1X(k, k * 800_000, amp_acc, rng.uniform(0, 6, 2), w, version=1)
                 for m in frame_to_can(s, node_id=2):
                     bus.send(can.Message(arbitration_id=m.arbitration_id, data=m.data, is_extended_id=False))
                 time.sleep(0.005)
