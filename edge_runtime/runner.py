@@ -74,6 +74,8 @@ class Runner:
         while True:
             try:
                 self.link.open()
+                # said once the port is open and its input flushed: a simulator (or a person) waits for it
+                log.info("listening on %s", self.link.name)
                 return
             except PortNotFound:
                 if not wait or self._stop.is_set():

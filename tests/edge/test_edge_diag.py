@@ -9,6 +9,7 @@ import subprocess
 import sys
 import threading
 import time
+import tty
 from pathlib import Path
 
 import jsonschema
@@ -113,13 +114,26 @@ def test_loop_url(tmp_path, blocks):
 
 def test_pseudo_terminal_in_a_separate_process(tmp_path, blocks):
     master, slave = os.openpty()
+    tty.setraw(slave)  # a pty starts in canonical mode, which would rewrite the bytes written below
     port = os.ttyname(slave)
     out = tmp_path / "out.jsonl"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen([sys.executable, "-m", "edge_runtime.cli", "--port", port, "--output", str(out),
-                             "--live"], stderr=subprocess.PIPE, text=True, env=env)
+                             "--live", "--log-level", "INFO"], stderr=subprocess.PIPE, text=True, env=env)
+    err_lines: list[str] = []
+    opened = threading.Event()
+
+    def read_stderr() -> None:
+        for line in proc.stderr:
+            err_lines.append(line)
+            if "listening on" in line:
+                opened.set()
+
+    reader = threading.Thread(target=read_stderr, daemon=True)
+    reader.start()
     try:
-        time.sleep(1.5)  # let it open the port
+        # pyserial flushes the port's input when it opens it: write only once edge-diag says it listens
+        assert opened.wait(60), "".join(err_lines)
         for b in blocks[:12]:
             os.write(master, encode_wire(b))
             time.sleep(0.02)
@@ -127,12 +141,14 @@ def test_pseudo_terminal_in_a_separate_process(tmp_path, blocks):
         while time.monotonic() < deadline and (not out.exists() or len(out.read_text().splitlines()) < 12):
             time.sleep(0.1)
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=20)
+        proc.wait(timeout=20)
+        reader.join(timeout=10)
     finally:
         if proc.poll() is None:
             proc.kill()
         os.close(master)
         os.close(slave)
+    err = "".join(err_lines)
     assert proc.returncode == 0, err
     s = _check(_lines(out), frames=12)
     assert s["exit_reason"] == "SIGINT"
