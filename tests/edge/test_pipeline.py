@@ -31,7 +31,8 @@ def pipe(bundle):
 
 def _summary(pipe, speed, amp_um=None, seq=0, flags=0):
     amp_um = pipe.model.predict(TRUTH, speed)[0] if amp_um is None else amp_um
-    return Summary1X(seq, seq * 800_000, np.asarray(amp_um) * 1e-6 * speed**2, np.zeros(2), speed, flags=flags, version=1)
+    acc = np.asarray(amp_um) * 1e-6 * speed**2
+    return Summary1X(seq, seq * 800_000, acc, np.zeros(2), speed, flags=flags, version=1)
 
 
 def test_clipped_fault_and_slow_frames_are_not_diagnosed(pipe):
