@@ -8,7 +8,8 @@ surrogates    train-de, train-gp, tune, experiment1, bench surrogate
 uncertainty   uq, bench uq
 calibration   calibrate, calibration-report, bench dram
 bundle        bench bundle (export-bundle is its own console script)
-online        (sim-sensor is its own console script)
+online        demo, experiment-online, bench online, bench edge (sim-sensor is its own console script;
+              the edge runtime itself is edge_runtime/, `edge-diag`)
 
 Every benchmark prints one JSON object as its last stdout line; progress and logs go to stderr.
 """

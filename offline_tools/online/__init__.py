@@ -1,1 +1,2 @@
-"""Stage 3, offline side: the simulated sensor node (``sim-sensor``), its scenarios, and the online experiments."""
+"""Stage 3, offline side: synthetic sensor data from the exact solver, the simulated sensor node (``sim-sensor``)
+and its scenarios, the online experiment, the demo and the edge runtime's benchmark."""

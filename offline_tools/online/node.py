@@ -3,7 +3,8 @@
 A block is sent when its last sample is in (t_start + N / f_s); a status frame every
 ``status_period_s`` and at every change of health (PROTOCOL.md 3.3). Each frame type has its own
 ``seq`` counter starting at ``node.start_seq`` and wrapping at 2**32. Sensor timestamps are
-``clock_start_us`` + scenario time.
+``clock_start_us`` + scenario time. Frames are of the node's ``protocol_version`` (default 2: with
+the node's address and a random non-zero ``boot_id`` drawn once per run, i.e. per boot).
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ def node_frames(scenario: Scenario, solver: ImbalanceSolver, rng: np.random.Gene
                 faults: FaultInjector) -> Iterator[NodeFrame]:
     """The node's frames in sending order (health from ``faults``' schedule)."""
     node = scenario.node
+    boot_id = int(rng.integers(1, 2**32)) if node.protocol_version == 2 else 0  # random at each boot, non-zero
     syn = BlockSynthesizer(scenario, solver, rng)
     n_blocks = syn.block_count
     block_dur = node.samples_per_channel / node.sample_rate_hz
@@ -63,13 +65,15 @@ def node_frames(scenario: Scenario, solver: ImbalanceSolver, rng: np.random.Gene
         ts = node.clock_start_us + int(round(t * 1e6))
         if kind == "status":
             health, bits = faults.health_at(t)
-            frame = Status(seq["status"], ts, Health[health], bits, 0, node.firmware_version)
+            v2 = {"boot_id": boot_id, "node": node.node_id} if node.protocol_version == 2 else {}
+            frame = Status(seq["status"], ts, Health[health], bits, 0, node.firmware_version,
+                           version=node.protocol_version, **v2)
             seq["status"] = (seq["status"] + 1) % _U32
             yield NodeFrame(index, t, "status", frame)
             index += 1
             continue
         t0_us = node.clock_start_us + int(round(k * node.block_period_s * 1e6))
-        block, truth = syn.accel_block(k, seq["block"], t0_us)
+        block, truth = syn.accel_block(k, seq["block"], t0_us, boot_id=boot_id)
         if node.payload == "blocks":
             seq["block"] = (seq["block"] + 1) % _U32
             yield NodeFrame(index, t, "block", block, truth)

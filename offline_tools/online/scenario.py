@@ -87,6 +87,9 @@ class NodeConfig:
     """The simulated sensor node."""
 
     node_id: int = 0
+    """Node address: the CAN node id (0..31) and, in protocol version 2, the frames' ``node`` field."""
+    protocol_version: int = 2
+    """Frame layout version the node sends (2; 1 for receivers that only read version 1)."""
     payload: str = "blocks"
     """'blocks' (raw accelerometer blocks) or 'summaries' (the node computes the 1X itself)."""
     sample_rate_hz: float = 5120.0
@@ -380,7 +383,8 @@ def parse_scenario(doc: dict, spec: RotorSpec, source: str = "") -> Scenario:
     fs = n.number("sample_rate_hz", 5120.0, positive=True, high=1e6, unit="Hz")
     spc = n.integer("samples_per_channel", 4096, low=64, high=32768)
     node = NodeConfig(
-        node_id=n.integer("node_id", 0, low=0, high=15),
+        node_id=n.integer("node_id", 0, low=0, high=31),
+        protocol_version=n.integer("protocol_version", 2, low=1, high=2),
         payload=n.string("payload", "blocks", ("blocks", "summaries")),
         sample_rate_hz=fs,
         samples_per_channel=spc,

@@ -34,7 +34,7 @@ from firmware_protocol import AccelBlock, Flag, Summary1X
 from ..physics.solver import ImbalanceSolver
 from .scenario import Scenario
 
-__all__ = ["SPEED_NODES", "BlockTruth", "BlockSynthesizer", "node_one_x", "summary_frame"]
+__all__ = ["SPEED_NODES", "BlockTruth", "BlockSynthesizer", "NodeOneX", "node_one_x", "summary_frame"]
 
 SPEED_NODES = 9
 """Speeds per block at which the solver is evaluated (the response is interpolated between them)."""
@@ -143,7 +143,8 @@ class BlockSynthesizer:
             sigma = np.full(self.channels, sc.signal.noise_rms_m_s2)
         acc += self.rng.standard_normal(acc.shape) * sigma
         steps = np.rint(acc / self._lsb)
-        clipped = bool(np.any(np.abs(steps) > self._counts_max))
+        self._clipped_channels = np.any(np.abs(steps) > self._counts_max, axis=0)
+        clipped = bool(self._clipped_channels.any())
         steps = np.clip(steps, -self._counts_max - 1, self._counts_max)
         counts = (steps * self._widen).astype(np.int16)
 
@@ -177,41 +178,75 @@ class BlockSynthesizer:
                     t[rows], t[nodes], unit[:, c].imag)
         return q * (mag * np.exp(1j * ang))[:, None]
 
-    def accel_block(self, k: int, seq: int, timestamp_us: int, extra_flags: int = 0) -> tuple[AccelBlock, BlockTruth]:
-        """Block ``k`` as a protocol frame."""
+    def accel_block(self, k: int, seq: int, timestamp_us: int, *, boot_id: int = 0) -> tuple[AccelBlock, BlockTruth]:
+        """Block ``k`` as a protocol frame of the node's protocol version (boot_id: version 2's, non-zero)."""
         counts, edges, speed, truth = self.block(k)
-        flags = extra_flags | (int(Flag.CLIPPED) if truth.clipped else 0)
+        node = self.sc.node
+        if node.protocol_version == 1:
+            extra = {"flags": int(Flag.CLIPPED) if truth.clipped else 0, "version": 1}
+        else:  # version 2 says which channel saturated, who sent it and since which boot
+            extra = {"clipped": self._clipped_channels, "version": 2, "boot_id": boot_id, "node": node.node_id}
         frame = AccelBlock(seq=seq, timestamp_us=timestamp_us, sample_rate_hz=self.fs, scale=self.scale,
-                           samples=counts, speed_rad_s=speed, keyphasor_ns=edges, flags=flags)
+                           samples=counts, speed_rad_s=speed, keyphasor_ns=edges, **extra)
         return frame, truth
 
 
-def node_one_x(block: AccelBlock) -> tuple[np.ndarray, np.ndarray, float] | None:
-    """What a node computing 1X itself sends: (amplitude (C,) m/s^2, phase (C,) rad, speed rad/s), None below 2 edges.
+@dataclass(frozen=True)
+class NodeOneX:
+    """The 1X a node computing it itself reports."""
+
+    amplitude: np.ndarray
+    """(C,) m/s^2 0-peak."""
+    phase_rad: np.ndarray
+    """(C,) rad in [0, 2 pi), relative to the keyphasor edge."""
+    speed_rad_s: float
+    window_start_s: float
+    """First edge, s after the block's first sample."""
+    window_s: float
+    """First to last edge, s."""
+    revolutions: int
+    quality_pct: np.ndarray
+    """(C,) 100 (1 - s / |m|) of the per-revolution phasors, floored at 0 (PROTOCOL.md 3.2)."""
+
+
+def node_one_x(block: AccelBlock) -> NodeOneX | None:
+    """What a node computing 1X itself sends; None below 2 keyphasor edges.
 
     X = 1 / (pi R) sum_i a(t_i) exp(-j theta_i) d theta_i over the R whole revolutions between the first
-    and last keyphasor edge, theta interpolated linearly between edges (2 pi k at edge k).
+    and last keyphasor edge, theta interpolated linearly between edges (2 pi k at edge k); the same sum
+    per revolution gives the phasors p_r whose scatter is the quality.
     """
-    edges = block.keyphasor_ns
-    if edges is None or edges.size < 2:
+    if block.keyphasor_ns is None:
         return None
-    te = edges.astype(np.float64) * 1e-9
     t = np.arange(block.samples_per_channel) / block.sample_rate_hz
+    te = block.keyphasor_ns.astype(np.float64) * 1e-9
+    te = te[te <= t[-1]]  # an edge after the last sample closes no revolution that has samples
+    if te.size < 2:
+        return None
     inside = (t >= te[0]) & (t <= te[-1])
     theta = np.interp(t[inside], te, 2 * math.pi * np.arange(te.size))
     a = block.acceleration().astype(np.float64)[inside]
-    dtheta = np.gradient(theta)
+    terms = a * (np.exp(-1j * theta) * np.gradient(theta))[:, None]
     rev = te.size - 1
-    x = (a * (np.exp(-1j * theta) * dtheta)[:, None]).sum(axis=0) / (math.pi * rev)
-    speed = 2 * math.pi * rev / (te[-1] - te[0])
-    return np.abs(x), np.mod(np.angle(x), 2 * math.pi), float(speed)
+    x = terms.sum(axis=0) / (math.pi * rev)
+    which = np.minimum((theta // (2 * math.pi)).astype(int), rev - 1)
+    p = np.stack([terms[which == r].sum(axis=0) / math.pi for r in range(rev)])  # (R, C)
+    m = p.mean(axis=0)
+    s = np.sqrt(np.mean(np.abs(p - m) ** 2, axis=0))
+    quality = np.where((rev >= 2) & (np.abs(m) > 0), np.rint(100 * np.maximum(0.0, 1 - s / np.abs(m))), 0)
+    return NodeOneX(np.abs(x), np.mod(np.angle(x), 2 * math.pi), float(2 * math.pi * rev / (te[-1] - te[0])),
+                    float(te[0]), float(te[-1] - te[0]), rev, quality.astype(np.uint8))
 
 
 def summary_frame(block: AccelBlock, seq: int) -> Summary1X | None:
-    """The 1X summary a node sends instead of ``block`` (None when it cannot compute one)."""
+    """The 1X summary a node sends instead of ``block``, in the block's version (None when it cannot compute one)."""
     r = node_one_x(block)
     if r is None:
         return None
-    amp, phase, speed = r
-    return Summary1X(seq=seq, timestamp_us=block.timestamp_us, amplitude=amp, phase_rad=phase, speed_rad_s=speed,
-                     flags=block.flags & int(Flag.CLIPPED))
+    ts = block.timestamp_us + int(round(r.window_start_s * 1e6))  # the start of the analysed window
+    common = {"seq": seq, "timestamp_us": ts, "amplitude": r.amplitude, "phase_rad": r.phase_rad,
+              "speed_rad_s": r.speed_rad_s}
+    if block.version == 1:
+        return Summary1X(**common, flags=block.flags & int(Flag.CLIPPED), version=1)
+    return Summary1X(**common, version=2, boot_id=block.boot_id, node=block.node, clipped=block.clipped,
+                     window_s=r.window_s, revolutions=r.revolutions, quality_pct=r.quality_pct)

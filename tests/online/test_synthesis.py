@@ -61,8 +61,11 @@ def test_node_one_x_with_drift_harmonics_and_noise(spec, solver):
     q = _expected(solver, sc, 3000.0)
     for k in range(5):
         block, truth = syn.accel_block(k, k, 0)
-        amp, phase, w = node_one_x(block)
-        d = amp * np.exp(1j * phase) / -(w**2)
+        r = node_one_x(block)
+        w = r.speed_rad_s
+        d = r.amplitude * np.exp(1j * r.phase_rad) / -(w**2)
+        assert r.revolutions in (block.keyphasor_ns.size - 1, block.keyphasor_ns.size - 2) and 0.8 > r.window_s > 0.79
+        assert np.all(r.quality_pct >= 90)  # a steady 1X at 30 dB repeats from revolution to revolution
         np.testing.assert_allclose(np.abs(d), np.abs(q), rtol=1e-2)
         np.testing.assert_allclose(np.angle(d / q), 0.0, atol=math.radians(1.0))
         assert abs(truth.speed_rad_s / 3000.0 - 1) < 1e-3
@@ -87,7 +90,7 @@ def test_harmonics_noise_and_drift_are_in_the_signal(spec, solver):
 def test_adc_quantisation_and_clipping(spec, solver):
     sc = parse_scenario(doc(adc={"full_scale_m_s2": 5.0, "bits": 12}), spec)
     block, truth = BlockSynthesizer(sc, solver, np.random.default_rng(4)).accel_block(0, 0, 0)
-    assert truth.clipped and block.flags & Flag.CLIPPED
+    assert truth.clipped and block.flags & Flag.CLIPPED and block.clipped.tolist() == [True, True]
     s = block.samples.astype(int)
     assert np.all(s % 16 == 0)  # 12-bit steps on the 16-bit wire
     assert s.max() == 2047 * 16 and s.min() == -2048 * 16
