@@ -52,12 +52,8 @@ class Output:
     def write(self, item: Any) -> bool:
         raise NotImplementedError
 
-    def close(self) -> None: ...
-
-    def reopen(self) -> None:
-        """The port closed and opened again (a cable pulled, a USB adapter re-enumerated)."""
-        self.close()
-        self.open()
+    def close(self) -> None:
+        """Close; safe twice. A port-reopen fault is ``close()`` then, after the window, ``open()``."""
 
 
 class _Paced:
@@ -165,14 +161,10 @@ class PtyOutput(Output):
         return True
 
     def close(self) -> None:
+        """Close the pair (readers get EIO; ``open`` makes a new one and repoints ``link``)."""
         m, self._master = self._master, None
         if m is not None:
             os.close(m)
-
-    def reopen(self) -> None:
-        """Close the pair (readers get EIO) and make a new one, repointing ``link``."""
-        self.close()
-        self.open()
 
 
 def slcan_line(arbitration_id: int, data: bytes) -> bytes:
@@ -321,7 +313,7 @@ class ReplayOutput(Output):
 
     def open(self) -> None:
         try:
-            self._f = open(self.path, "ab")  # noqa: SIM115 - closed by close()
+            self._f = open(self.path, "ab")  # noqa: SIM115 - closed by close(); reopened: appended
         except OSError as err:
             raise OutputError(f"cannot write replay file {self.path}: {err.strerror}") from err
         self._f.write(DELIMITER)
@@ -329,9 +321,6 @@ class ReplayOutput(Output):
     def write(self, item: bytes) -> bool:
         self._f.write(item)
         return True
-
-    def reopen(self) -> None:
-        """A file is not unplugged: the frames of the closed window are simply missing from it."""
 
     def close(self) -> None:
         f, self._f = self._f, None

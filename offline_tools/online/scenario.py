@@ -396,8 +396,9 @@ def parse_scenario(doc: dict, spec: RotorSpec, source: str = "") -> Scenario:
         clock_start_us=n.integer("clock_start_us", 1_000_000, low=0, high=2**48 - 2**40),
     )
     n.done()
-    if 2.0 * top_w * (1 + 0.05) / (2 * math.pi) * 2 > fs:  # 2X of the top speed must stay below Nyquist
-        raise ScenarioError(f"node.sample_rate_hz = {fs} Hz puts 2X of {top_w} rad/s above Nyquist")
+    w_max = max(max(x.start, x.end) + x.amplitude for x in speed)
+    if 2.0 * w_max * 1.05 / (2 * math.pi) > fs / 2:  # 2X of the highest speed (+5 % drift) below Nyquist
+        raise ScenarioError(f"node.sample_rate_hz = {fs} Hz puts 2X of the scenario's {w_max} rad/s above Nyquist")
 
     s = top.table("signal")
     snr = s.number("snr_db", None, low=-20.0, high=200.0, unit="dB")
