@@ -109,6 +109,7 @@ def run(args: argparse.Namespace, stop: _Stop | None = None) -> int:
     wall0 = time.monotonic()
     end_s = sc.duration_s if args.duration is None else min(args.duration, sc.duration_s)
     code, t_last, state = 0, 0.0, "up"
+    leading = sc.node.protocol_version >= 2
     try:
         if isinstance(out, PtyOutput) and not out.wait_reader():
             log(f"sim-sensor: error: nobody opened {out.path} within {args.wait_reader} s")
@@ -132,11 +133,11 @@ def run(args: argparse.Namespace, stop: _Stop | None = None) -> int:
             items, fault = faults.apply(nf.index, nf.frame_type, item)
             _truth(truth_f, nf, fault)
             for it in items:
-                _deliver(out, it, nf.frame_type, sent, undelivered)
+                _deliver(out, it, nf.frame_type, sent, undelivered, leading)
         if state != "up":
             _link_change(out, state, "up", t_last)
         for it in faults.flush():
-            _deliver(out, it, "held", sent, undelivered)
+            _deliver(out, it, "held", sent, undelivered, leading)
         if isinstance(out, PtyOutput) and out.has_reader():
             time.sleep(0.5)  # let the reader take the last bytes before the pty goes away
     except OutputError as err:
@@ -166,8 +167,9 @@ def frame_to_wire_or_frame(out: Output, nf: NodeFrame):
     return nf.frame if out.kind == "can" else encode_frame(nf.frame)
 
 
-def _deliver(out: Output, item, frame_type: str, sent: dict, undelivered: dict) -> None:
-    payload = item if out.kind == "can" else frame_to_wire(item)
+def _deliver(out: Output, item, frame_type: str, sent: dict, undelivered: dict, leading: bool) -> None:
+    """Send one item; ``leading``: a 0x00 before each frame too (the serial rule of protocol version 2)."""
+    payload = item if out.kind == "can" else frame_to_wire(item, leading_delimiter=leading)
     kind = frame_type if frame_type != "held" else _type_of(item)
     if out.write(payload):
         sent[kind] += 1

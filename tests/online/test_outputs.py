@@ -73,3 +73,40 @@ def test_slcan_line_format():
 def test_make_output_names_what_it_does_not_know():
     with pytest.raises(ValueError, match="expected pty, slcan-pty"):
         make_output("usb", baud=1, factor=0, link=None, node_id=0, wait_reader_s=1)
+
+
+def test_serial_output_to_a_device_path(capsys):
+    """serial:DEVICE through pyserial: the frames arrive whole on the other end of a pty pair made here."""
+    import pty
+    import threading
+    import tty
+
+    from firmware_protocol import StreamDecoder
+    from offline_tools.online import sim_sensor
+
+    master, slave = pty.openpty()
+    tty.setraw(slave)
+    got = bytearray()
+    done = threading.Event()
+
+    def drain() -> None:
+        while not done.is_set():
+            if select.select([master], [], [], 0.05)[0]:
+                got.extend(os.read(master, 65536))
+
+    reader = threading.Thread(target=drain, daemon=True)
+    reader.start()
+    try:
+        code = sim_sensor.main(["constant", "--out", f"serial:{os.ttyname(slave)}", "--fast", "--duration", "4"])
+        time.sleep(0.3)
+    finally:
+        done.set()
+        reader.join(2)
+        os.close(slave)
+        os.close(master)
+    assert code == 0
+    dec = StreamDecoder()
+    frames = dec.feed(bytes(got))
+    sent = [line for line in capsys.readouterr().out.splitlines() if '"summary"' in line]
+    assert dec.stats.total_errors == 0 and len(frames) == 5 + 5 and sent  # status at 0..4 s, blocks ending 0.8..4 s
+    assert dec.stats.empty_segments == 1 + 10  # version 2: a 0x00 before every frame too, after the one at open
