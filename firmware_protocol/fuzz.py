@@ -308,6 +308,7 @@ def run(frames: int, seed: int = 1, hang_limit_s: float = 1.0, progress: bool = 
         split_feeds=0,
     )
     kinds: dict[str, int] = {}
+    by_version: dict[str, int] = {"1": 0, "2": 0}  # mutated frames by the version of the original
     crash_examples: list[str] = []
     bytes_fed = 0
     decode_s = 0.0
@@ -371,6 +372,7 @@ def run(frames: int, seed: int = 1, hang_limit_s: float = 1.0, progress: bool = 
             if m.other is not None:
                 sent.add(raws[m.other])
             kinds[m.kind] = kinds.get(m.kind, 0) + 1
+            by_version[str(raws[i][0])] += 1
             counts["recrc_frames"] += m.kind == "recrc"
             if rng.random() < 0.1 and len(m.wire) > 2:  # the bytes arrive in several reads
                 counts["split_feeds"] += 1
@@ -416,6 +418,8 @@ def run(frames: int, seed: int = 1, hang_limit_s: float = 1.0, progress: bool = 
         "buffer_limit_bytes": dec.max_encoded_bytes,
         "decoder_errors": {k.value: v for k, v in dec.stats.errors.items()},
         "mutations": dict(sorted(kinds.items())),
+        "frames_by_version": by_version,
+        "pool_frames_by_version": {v: sum(r[0] == int(v) for r in raws) for v in ("1", "2")},
         "seed": seed,
     }
 

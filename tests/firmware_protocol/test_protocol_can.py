@@ -225,3 +225,41 @@ def test_isotp_carries_a_default_block_over_can_fd() -> None:
     assert got is not None and bytes(got) == raw
     assert decode_frame(bytes(got)) == block
     assert got_sum is not None and decode_frame(bytes(got_sum)) == SUM
+
+
+def test_isotp_on_classic_can_carries_device_info_and_host_messages() -> None:
+    """PROTOCOL.md 5.2: on classic CAN the same ISO-TP addresses carry device info and host messages."""
+    can = pytest.importorskip("can")
+    from firmware_protocol import ChannelInfo, DeviceInfo, Quantity, SensorType, SetConfig
+    from firmware_protocol.isotp_link import make_isotp_stack
+
+    info = DeviceInfo(
+        0, 1, "RIG-A-0007", (2, 0, 1), (ChannelInfo(SensorType.PROXIMITY_PROBE, Quantity.DISPLACEMENT, 7874.0),),
+        5120.0, 4096, node=4,
+    )  # fmt: skip
+    cfg = SetConfig(1, 2, 10240.0, 8192, node=4)
+    classic = dict(can_fd=False, tx_data_length=8, bitrate_switch=False)
+    channel = f"fp-{uuid.uuid4().hex}"
+    buses = [can.Bus(interface="virtual", channel=channel) for _ in range(2)]
+    notifiers = [can.Notifier(bus, [], timeout=0.05) for bus in buses]
+    node = make_isotp_stack(buses[0], notifiers[0], 4, "sensor", **classic)
+    host = make_isotp_stack(buses[1], notifiers[1], 4, "host", **classic)
+    seen: list = []
+    notifiers[1].add_listener(seen.append)
+    try:
+        node.start()
+        host.start()
+        host.send(encode_frame(cfg))
+        got_cfg = node.recv(block=True, timeout=10)
+        node.send(encode_frame(info))
+        got_info = host.recv(block=True, timeout=10)
+    finally:
+        node.stop()
+        host.stop()
+        for n in notifiers:
+            n.stop(timeout=1)
+        for bus in buses:
+            bus.shutdown()
+    assert got_cfg is not None and decode_frame(bytes(got_cfg)) == cfg
+    assert got_info is not None and decode_frame(bytes(got_info)) == info
+    assert {m.arbitration_id for m in seen} <= {0x6A4, 0x6C4} and all(len(m.data) <= 8 for m in seen)

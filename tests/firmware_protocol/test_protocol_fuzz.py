@@ -17,6 +17,8 @@ def test_fuzz_smoke_finds_no_crash_hang_or_false_accept() -> None:
     assert set(r["mutations"]) >= set(fuzz.Mutator.CHANNEL) | {"recrc"}
     assert all(v > 0 for k, v in r["decoder_errors"].items() if k != "oversize")
     assert r["decode_mb_per_s"] > 0
+    assert r["frames_by_version"]["1"] > 0 and r["frames_by_version"]["2"] > 0  # both versions are fuzzed
+    assert sum(r["frames_by_version"].values()) == 3000
 
 
 def test_accepted_corrupt_is_a_real_count(monkeypatch) -> None:

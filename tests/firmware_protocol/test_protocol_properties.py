@@ -249,6 +249,25 @@ def test_stream_recovers_every_frame_between_junk(fs, junk) -> None:
     assert dec.buffered_bytes <= dec.max_encoded_bytes
 
 
+v2_frames = st.one_of(
+    accel_blocks().filter(lambda f: f.version == 2),
+    summaries(version=st.just(2)),
+    statuses(version=st.just(2)),
+    device_infos(),
+    host_messages,
+)
+
+
+@SETTINGS
+@given(st.lists(v2_frames, min_size=1, max_size=4), st.lists(st.binary(max_size=40), min_size=5, max_size=5))
+def test_a_version_2_frame_after_noise_without_delimiter_is_never_lost(fs, junk) -> None:
+    """Version 2's leading delimiter: line noise right before a frame (no 0x00 in it) costs no frame."""
+    junk = [j.replace(b"\x00", b"\x01") for j in junk]
+    stream = b"".join(j + encode_wire(f) for j, f in zip(junk, fs, strict=False)) + junk[-1]
+    out = StreamDecoder().feed(stream)
+    assert [x for x in out if not isinstance(x, DecodeError)] == fs
+
+
 def _summary(items: list) -> list:
     return [(type(x).__name__, str(x)) if isinstance(x, DecodeError) else x for x in items]
 
