@@ -37,9 +37,11 @@ from .errors import (
 from .frames import AccelBlock, Frame, Status, Summary1X
 from .framing import DELIMITER, DecoderStats, StreamDecoder, cobs_backend, encode_wire, frame_to_wire
 from .receiver import (
+    SeqStep,
     block_displacement,
     canonical_phase_lag,
     one_x_to_displacement,
+    seq_step,
     signed_speed_rad_s,
     summary_displacement,
     summary_phase_lag,
@@ -105,6 +107,8 @@ __all__ = [
     "one_x_to_displacement",
     "summary_displacement",
     "block_displacement",
+    "SeqStep",
+    "seq_step",
     "encode_frame",
     "decode_frame",
     "frame_crc",

@@ -18,7 +18,7 @@ phi_d = phi_v + pi/2 = phi_a + pi.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -32,6 +32,8 @@ __all__ = [
     "one_x_to_displacement",
     "summary_displacement",
     "block_displacement",
+    "SeqStep",
+    "seq_step",
 ]
 
 _TWO_PI = 2.0 * math.pi
@@ -139,3 +141,31 @@ def block_displacement(block: AccelBlock, channel: int, f_low_hz: float) -> np.n
     spec[~keep] = 0.0
     spec[keep] /= (2j * math.pi * f[keep]) ** k
     return np.fft.irfft(spec, n=x.size)
+
+
+class SeqStep(NamedTuple):
+    """What one frame's (boot_id, seq) says after the previous frame of its type and node."""
+
+    lost: int
+    """Frames of this type missed in between (0 when rebooted or repeated)."""
+    rebooted: bool
+    """The boot id changed: the node restarted and its seq began again; nothing was lost."""
+    repeated: bool
+    """seq is not after the previous one (a repeat, or out of order): not counted as a loss."""
+
+
+def seq_step(prev: tuple[int, int] | None, boot_id: int, seq: int) -> SeqStep:
+    """Loss accounting for one frame: ``prev`` = (boot_id, seq) of the previous frame, or None.
+
+    seq is u32 and wraps; a step of more than 2**31 is taken as going backwards.  A version-1
+    node has boot id 0 throughout, so its reboot still looks like a loss (or a repeat).
+    """
+    if prev is None:
+        return SeqStep(0, False, False)
+    prev_boot, prev_seq = prev
+    if boot_id != prev_boot:
+        return SeqStep(0, True, False)
+    step = (seq - prev_seq) % 2**32
+    if step == 0 or step > 2**31:
+        return SeqStep(0, False, True)
+    return SeqStep(step - 1, False, False)

@@ -260,11 +260,14 @@ def _parse_can(text: str) -> list[CanMessage]:
     return [CanMessage(int(a, 16), bytes.fromhex(d)) for a, d in (line.split() for line in text.splitlines() if line)]
 
 
-def write_vectors(directory: Path = VECTOR_DIR) -> list[Path]:
-    """(Re)write every vector file into ``directory``; returns the paths written."""
+def write_vectors(
+    directory: Path = VECTOR_DIR,
+    vectors: list[tuple[str, AnyFrame | bytes, int | None, ErrorKind | None]] | None = None,
+) -> list[Path]:
+    """(Re)write the vector files (default: ``build_vectors()``) into ``directory``; returns the paths."""
     directory.mkdir(parents=True, exist_ok=True)
     written = []
-    for name, item, node, error in build_vectors():
+    for name, item, node, error in build_vectors() if vectors is None else vectors:
         files: dict[str, str | bytes] = {".vec": format_vec(name, item, node, error)}
         raw = item if isinstance(item, bytes) else encode_frame(item)
         files[".frame"] = raw

@@ -24,7 +24,9 @@ from firmware_protocol import (
     ClassicCanAssembler,
     RequestDeviceInfo,
     SetConfig,
+    Status,
     StreamDecoder,
+    Summary1X,
     TimeSync,
     decode_frame,
     encode_frame,
@@ -196,6 +198,27 @@ def test_c_matches_vector(harness: Path, vec) -> None:
         assert [(x.node_id, x.frame) for x in got] == [(vec.node_id, vec.frame)]
     else:
         assert not can_lines
+
+
+def test_c_matches_python_on_the_70_fuzz_pool_frames(harness: Path, tmp_path: Path) -> None:
+    """Beyond the fixed vectors: random frames of both versions and every type (random per-channel
+    quantities, delays, flags, faults, text fields) written as vectors, encoded by C, compared."""
+    from firmware_protocol.fuzz import build_pool
+    from firmware_protocol.testvectors import write_vectors
+
+    vecs = []
+    for i, raw in enumerate(build_pool(1)):
+        f = decode_frame(raw)
+        can_node = None
+        if isinstance(f, Summary1X | Status):
+            can_node = 5 if f.version == 1 else (f.node if f.node <= 31 else None)
+        vecs.append((f"pool_{i:02d}", f, can_node, None))
+    write_vectors(tmp_path, vecs)
+    assert sum(v[2] is not None for v in vecs) >= 10  # classic CAN is exercised too
+    for name, _, _, _ in vecs:
+        proc = _run(harness, str(tmp_path), name)
+        checks = [line for line in proc.stdout.splitlines() if line.startswith("CHECK ")]
+        assert proc.returncode == 0 and checks and all(c.endswith(" OK") for c in checks), (name, proc.stdout[-2000:])
 
 
 def test_c_skips_negative_vectors(harness: Path) -> None:

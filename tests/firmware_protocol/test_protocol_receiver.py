@@ -21,6 +21,7 @@ from firmware_protocol import (
     decode_frame,
     encode_frame,
     one_x_to_displacement,
+    seq_step,
     signed_speed_rad_s,
     summary_displacement,
     summary_phase_lag,
@@ -126,3 +127,14 @@ def test_block_displacement_integrates_acceleration_and_velocity() -> None:
         block_displacement(b, 1, 5.0)
     with pytest.raises(ValueError):
         one_x_to_displacement([1.0], [0.0], [Quantity.ACCELERATION], 0.0)
+
+
+def test_a_reboot_is_a_reset_of_seq_not_a_loss() -> None:
+    assert seq_step(None, 7, 100) == (0, False, False)
+    assert seq_step((7, 100), 7, 101) == (0, False, False)
+    assert seq_step((7, 100), 7, 105) == (4, False, False)  # four frames lost
+    assert seq_step((7, 2**32 - 1), 7, 1) == (1, False, False)  # across the u32 wrap
+    assert seq_step((7, 100), 9, 0) == (0, True, False)  # new boot id: seq starts again, nothing lost
+    assert seq_step((7, 100), 7, 100) == (0, False, True)  # a repeat
+    assert seq_step((7, 100), 7, 90) == (0, False, True)  # out of order
+    assert seq_step((0, 5000), 0, 0) == (0, False, True)  # version 1 (boot id 0): a reboot is a repeat
