@@ -98,6 +98,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     text = dbc_text(args.base)
     if args.write:
+        if args.base != DEFAULT_BASE:
+            ap.error("--write writes the committed default file; print another base to stdout instead")
         DBC_PATH.parent.mkdir(exist_ok=True)
         DBC_PATH.write_text(text)
         print(DBC_PATH)
