@@ -346,3 +346,17 @@ def test_can_assembler_survives_any_messages(frame, noise) -> None:
 def test_timestamps_beyond_48_bits_do_not_fit_classic_can() -> None:
     with pytest.raises(ValueError):
         frame_to_can(Status(0, 2**48, Health.OK, version=1), 1)
+
+
+@SETTINGS
+@given(can_frames, st.data())
+def test_double_receptions_anywhere_in_a_train_never_lose_it(frame, data) -> None:
+    """CAN's double reception repeats a message right after itself; any such repeats cost nothing."""
+    node = frame.node if frame.version == 2 else 9
+    msgs = frame_to_can(frame, node)
+    repeats = data.draw(st.lists(st.integers(0, len(msgs) - 1), max_size=6))
+    stream = [m for i, m in enumerate(msgs) for m in [m] * (1 + repeats.count(i))]
+    asm = ClassicCanAssembler()
+    out = [x for m in stream for x in asm.feed(m.arbitration_id, m.data)]
+    assert [(x.node_id, x.frame) for x in out] == [(node, frame)]
+    assert asm.duplicates == len(repeats) and sum(asm.errors.values()) == 0
