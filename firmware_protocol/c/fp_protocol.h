@@ -757,6 +757,68 @@ static inline int fp_decode_host(const uint8_t *frame, size_t n, fp_host_msg_t *
     return 1;
 }
 
+/* ---- clock discipline (PROTOCOL.md 5.4; firmware_protocol/timesync.py is the reference) -- */
+#define FP_SYNC_AGREE_US 500
+#define FP_SYNC_STEP_US 1000
+#define FP_SYNC_AGREE_COUNT 3u
+#define FP_SYNC_LOSS_PERIODS 3u
+#define FP_SYNC_SLEW_DIV 4
+
+typedef struct {
+    int64_t offset_us;        /* host clock = local clock + offset_us */
+    uint32_t agree;           /* consecutive syncs within FP_SYNC_AGREE_US */
+    uint8_t synced;           /* TIME_SYNCED */
+    uint8_t have_offset;
+    uint64_t last_sync_local_us;
+    uint32_t period_ms;
+} fp_timesync_t;
+
+static inline void fp_timesync_init(fp_timesync_t *t) {
+    memset(t, 0, sizeof *t);
+    t->period_ms = 1000u;
+}
+
+/* One valid TIME_SYNC: host_us from its header, latch_local_us the node's clock at its leading
+ * delimiter, link_delay_us the known latency (serial: one byte time).  Returns the error of the
+ * previous estimate in us (0 at the first sync); 1 when it stepped the clock in *stepped. */
+static inline int64_t fp_timesync_update(fp_timesync_t *t, uint64_t host_us, uint64_t latch_local_us,
+                                         uint32_t link_delay_us, uint32_t period_ms, int *stepped) {
+    int64_t measured = (int64_t)(host_us + link_delay_us - latch_local_us), err = 0;
+    int64_t mag;
+    *stepped = 0;
+    if (period_ms < 1u) return 0;
+    if (t->have_offset) err = measured - t->offset_us;
+    mag = err < 0 ? -err : err;
+    if (!t->have_offset || mag > FP_SYNC_STEP_US) {
+        t->offset_us = measured;
+        t->agree = 1u;
+        t->synced = FP_SYNC_AGREE_COUNT <= 1u;
+        *stepped = 1;
+    } else {
+        t->agree = mag <= FP_SYNC_AGREE_US ? t->agree + 1u : 1u;
+        t->offset_us += err / FP_SYNC_SLEW_DIV; /* C division truncates toward zero */
+        if (t->agree >= FP_SYNC_AGREE_COUNT) t->synced = 1u;
+    }
+    t->have_offset = 1u;
+    t->last_sync_local_us = latch_local_us;
+    t->period_ms = period_ms;
+    return err;
+}
+
+/* Call periodically: clears TIME_SYNCED after FP_SYNC_LOSS_PERIODS periods without a sync. */
+static inline void fp_timesync_check(fp_timesync_t *t, uint64_t local_now_us) {
+    if (t->have_offset && local_now_us > t->last_sync_local_us &&
+        local_now_us - t->last_sync_local_us > (uint64_t)FP_SYNC_LOSS_PERIODS * t->period_ms * 1000u) {
+        t->synced = 0u;
+        t->agree = 0u;
+    }
+}
+
+/* Host-clock timestamp of a local instant. */
+static inline uint64_t fp_timesync_host_us(const fp_timesync_t *t, uint64_t local_us) {
+    return (uint64_t)((int64_t)local_us + t->offset_us);
+}
+
 /* ---- COBS (0x00 delimiters), byte-identical to Python's `cobs` package ------------------ */
 
 /* One shot: COBS(in) followed by one 0x00 (the version-1 wire).  out must not overlap in;

@@ -5,6 +5,8 @@
  *   fp_vector_check --cobs            per stdin line of hex: "ONESHOT hex", "STREAM hex" and
  *                                     "DECODE hex" (COBS-decoding the one-shot output again)
  *   fp_vector_check --misuse          API misuse checks (end after a failed begin, ...)
+ *   fp_vector_check --timesync        clock discipline: stdin "S host latch delay period" (a sync),
+ *                                     "C now" (the loss check), "H local"; one state line each
  *   fp_vector_check DIR NAME          encode DIR/NAME.vec with the C encoder; print
  *                                     FRAME/WIRE/CAN hex lines and one CHECK line per
  *                                     comparison with DIR/NAME.frame, .wire, .can
@@ -164,6 +166,7 @@ static void print_constants(void) {
     C(FP_CAN_V1_STATUS_HEAD); C(FP_CAN_V1_STATUS_TIME); C(FP_CAN_V1_STATUS_INFO); C(FP_CAN_V1_ISOTP_SENSOR_TX);
     C(FP_CAN_V1_ISOTP_HOST_TX);
     C(FP_WIRE_MAX(FP_MAX_FRAME_BYTES)); C(FP_WIRE_MAX_V1(FP_MAX_FRAME_BYTES));
+    C(FP_SYNC_AGREE_US); C(FP_SYNC_STEP_US); C(FP_SYNC_AGREE_COUNT); C(FP_SYNC_LOSS_PERIODS); C(FP_SYNC_SLEW_DIV);
     printf("sizeof(fp_cobs_stream_t) %lu\n", (unsigned long)sizeof(fp_cobs_stream_t));
     printf("sizeof(void*) %lu\n", (unsigned long)sizeof(void *));
 #undef C
@@ -206,6 +209,30 @@ static int cobs_lines(void) {
             size_t got = 0;
             if (!fp_cobs_decode(g_wire, nwire - 1u, g_frame2, sizeof g_frame2, &got)) return 1;
             print_hex("DECODE", g_frame2, got);
+        }
+    }
+    return 0;
+}
+
+static int timesync_lines(void) {
+    fp_timesync_t t;
+    char line[256];
+    fp_timesync_init(&t);
+    while (fgets(line, sizeof line, stdin)) {
+        unsigned long long a = 0, b = 0, c = 0, d = 0;
+        if (line[0] == 'S' && sscanf(line + 1, "%llu %llu %llu %llu", &a, &b, &c, &d) == 4) {
+            int stepped = 0;
+            long long err = (long long)fp_timesync_update(&t, (uint64_t)a, (uint64_t)b, (uint32_t)c, (uint32_t)d,
+                                                          &stepped);
+            printf("S %lld %d %lld %lu %u\n", err, stepped, (long long)t.offset_us, (unsigned long)t.agree,
+                   (unsigned)t.synced);
+        } else if (line[0] == 'C' && sscanf(line + 1, "%llu", &a) == 1) {
+            fp_timesync_check(&t, (uint64_t)a);
+            printf("C %lld %lu %u\n", (long long)t.offset_us, (unsigned long)t.agree, (unsigned)t.synced);
+        } else if (line[0] == 'H' && sscanf(line + 1, "%llu", &a) == 1) {
+            printf("H %llu\n", (unsigned long long)fp_timesync_host_us(&t, (uint64_t)a));
+        } else {
+            return 2;
         }
     }
     return 0;
@@ -296,6 +323,7 @@ int main(int argc, char **argv) {
     }
     if (argc == 2 && strcmp(argv[1], "--cobs") == 0) return cobs_lines();
     if (argc == 2 && strcmp(argv[1], "--misuse") == 0) return misuse();
+    if (argc == 2 && strcmp(argv[1], "--timesync") == 0) return timesync_lines();
     if (argc != 3) {
         fprintf(stderr, "usage: %s DIR NAME | --constants | --cobs | --misuse\n", argv[0]);
         return 2;

@@ -20,6 +20,7 @@ from cobs import cobs
 
 import firmware_protocol.canbus as canbus
 import firmware_protocol.spec as spec
+import firmware_protocol.timesync as timesync
 from firmware_protocol import (
     ClassicCanAssembler,
     RequestDeviceInfo,
@@ -127,6 +128,11 @@ def test_c_constants_match_the_python_spec(harness: Path) -> None:
         "FP_CAN_V1_MAX_NODE_ID": canbus.V1_MAX_NODE_ID,
         "FP_WIRE_MAX(FP_MAX_FRAME_BYTES)": spec.wire_size_max(spec.MAX_FRAME_BYTES),
         "FP_WIRE_MAX_V1(FP_MAX_FRAME_BYTES)": spec.wire_size_max(spec.MAX_FRAME_BYTES, version=1),
+        "FP_SYNC_AGREE_US": timesync.AGREE_US,
+        "FP_SYNC_STEP_US": timesync.STEP_US,
+        "FP_SYNC_AGREE_COUNT": timesync.AGREE_COUNT,
+        "FP_SYNC_LOSS_PERIODS": timesync.LOSS_PERIODS,
+        "FP_SYNC_SLEW_DIV": timesync.SLEW_DIV,
     }
     want |= {f"FP_TYPE_{t.name}": t.value for t in spec.FrameType}
     want |= {f"FP_FLAG_{f.name}": f.value for f in spec.Flag}
@@ -144,6 +150,43 @@ def test_c_constants_match_the_python_spec(harness: Path) -> None:
     assert set(got) == set(want) | sizes  # nothing in the header that Python does not know
     # the header's comment states the COBS stream state's size: 280 bytes with 8-byte pointers, 268 with 4
     assert int(got["sizeof(fp_cobs_stream_t)"]) == {8: 280, 4: 268}[int(got["sizeof(void*)"])]
+
+
+def _sync_script(seed: int) -> list[tuple]:
+    """A node clock 80 ppm fast and 12.3 s off, synced every second over a jittery link, then
+    a 5 ms jump of the host clock, then silence: the events and checks both sides replay."""
+    rnd = random.Random(seed)
+    events: list[tuple] = []
+    for k in range(40):
+        true_us = 10_000_000 + k * 1_000_000
+        if k == 25:
+            true_us += 5_000  # the host clock jumps: a step
+        latch = int(true_us * 1.00008) + 12_300_000 + rnd.randint(-150, 150)  # local clock at the latch
+        events.append(("S", true_us + (5_000 if k >= 25 else 0), latch, 11, 1000))
+        events.append(("C", latch + 500_000))
+        events.append(("H", latch))
+    last = events[-1][1]
+    events += [("C", last + 2_900_000), ("C", last + 3_100_000)]  # silence: 3 periods clear TIME_SYNCED
+    return events
+
+
+def test_c_clock_discipline_matches_the_python_reference(harness: Path) -> None:
+    events = _sync_script(3)
+    text = "".join(" ".join(str(x) for x in e) + "\n" for e in events)
+    proc = _run(harness, "--timesync", stdin=text)
+    assert proc.returncode == 0, proc.stderr
+    state = timesync.ClockSync()
+    want = []
+    for e in events:
+        if e[0] == "S":
+            state, info = timesync.sync_step(state, e[1], e[2], e[3], e[4])
+            want.append(f"S {info.error_us} {int(info.stepped)} {state.offset_us} {state.agree} {int(state.synced)}")
+        elif e[0] == "C":
+            state = timesync.sync_check(state, e[1])
+            want.append(f"C {state.offset_us} {state.agree} {int(state.synced)}")
+        else:
+            want.append(f"H {timesync.host_time_us(state, e[1])}")
+    assert proc.stdout.splitlines() == want
 
 
 def test_c_refuses_misuse_and_implausible_values(harness: Path) -> None:
