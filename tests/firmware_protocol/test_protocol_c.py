@@ -20,11 +20,14 @@ from cobs import cobs
 
 import firmware_protocol.canbus as canbus
 import firmware_protocol.spec as spec
+import firmware_protocol.timesync as timesync
 from firmware_protocol import (
     ClassicCanAssembler,
     RequestDeviceInfo,
     SetConfig,
+    Status,
     StreamDecoder,
+    Summary1X,
     TimeSync,
     decode_frame,
     encode_frame,
@@ -125,6 +128,11 @@ def test_c_constants_match_the_python_spec(harness: Path) -> None:
         "FP_CAN_V1_MAX_NODE_ID": canbus.V1_MAX_NODE_ID,
         "FP_WIRE_MAX(FP_MAX_FRAME_BYTES)": spec.wire_size_max(spec.MAX_FRAME_BYTES),
         "FP_WIRE_MAX_V1(FP_MAX_FRAME_BYTES)": spec.wire_size_max(spec.MAX_FRAME_BYTES, version=1),
+        "FP_SYNC_AGREE_US": timesync.AGREE_US,
+        "FP_SYNC_STEP_US": timesync.STEP_US,
+        "FP_SYNC_AGREE_COUNT": timesync.AGREE_COUNT,
+        "FP_SYNC_LOSS_PERIODS": timesync.LOSS_PERIODS,
+        "FP_SYNC_SLEW_DIV": timesync.SLEW_DIV,
     }
     want |= {f"FP_TYPE_{t.name}": t.value for t in spec.FrameType}
     want |= {f"FP_FLAG_{f.name}": f.value for f in spec.Flag}
@@ -142,6 +150,43 @@ def test_c_constants_match_the_python_spec(harness: Path) -> None:
     assert set(got) == set(want) | sizes  # nothing in the header that Python does not know
     # the header's comment states the COBS stream state's size: 280 bytes with 8-byte pointers, 268 with 4
     assert int(got["sizeof(fp_cobs_stream_t)"]) == {8: 280, 4: 268}[int(got["sizeof(void*)"])]
+
+
+def _sync_script(seed: int) -> list[tuple]:
+    """A node clock 80 ppm fast and 12.3 s off, synced every second over a jittery link, then
+    a 5 ms jump of the host clock, then silence: the events and checks both sides replay."""
+    rnd = random.Random(seed)
+    events: list[tuple] = []
+    for k in range(40):
+        true_us = 10_000_000 + k * 1_000_000
+        if k == 25:
+            true_us += 5_000  # the host clock jumps: a step
+        latch = int(true_us * 1.00008) + 12_300_000 + rnd.randint(-150, 150)  # local clock at the latch
+        events.append(("S", true_us + (5_000 if k >= 25 else 0), latch, 11, 1000))
+        events.append(("C", latch + 500_000))
+        events.append(("H", latch))
+    last = events[-1][1]
+    events += [("C", last + 2_900_000), ("C", last + 3_100_000)]  # silence: 3 periods clear TIME_SYNCED
+    return events
+
+
+def test_c_clock_discipline_matches_the_python_reference(harness: Path) -> None:
+    events = _sync_script(3)
+    text = "".join(" ".join(str(x) for x in e) + "\n" for e in events)
+    proc = _run(harness, "--timesync", stdin=text)
+    assert proc.returncode == 0, proc.stderr
+    state = timesync.ClockSync()
+    want = []
+    for e in events:
+        if e[0] == "S":
+            state, info = timesync.sync_step(state, e[1], e[2], e[3], e[4])
+            want.append(f"S {info.error_us} {int(info.stepped)} {state.offset_us} {state.agree} {int(state.synced)}")
+        elif e[0] == "C":
+            state = timesync.sync_check(state, e[1])
+            want.append(f"C {state.offset_us} {state.agree} {int(state.synced)}")
+        else:
+            want.append(f"H {timesync.host_time_us(state, e[1])}")
+    assert proc.stdout.splitlines() == want
 
 
 def test_c_refuses_misuse_and_implausible_values(harness: Path) -> None:
@@ -196,6 +241,27 @@ def test_c_matches_vector(harness: Path, vec) -> None:
         assert [(x.node_id, x.frame) for x in got] == [(vec.node_id, vec.frame)]
     else:
         assert not can_lines
+
+
+def test_c_matches_python_on_the_70_fuzz_pool_frames(harness: Path, tmp_path: Path) -> None:
+    """Beyond the fixed vectors: random frames of both versions and every type (random per-channel
+    quantities, delays, flags, faults, text fields) written as vectors, encoded by C, compared."""
+    from firmware_protocol.fuzz import build_pool
+    from firmware_protocol.testvectors import write_vectors
+
+    vecs = []
+    for i, raw in enumerate(build_pool(1)):
+        f = decode_frame(raw)
+        can_node = None
+        if isinstance(f, Summary1X | Status):
+            can_node = 5 if f.version == 1 else (f.node if f.node <= 31 else None)
+        vecs.append((f"pool_{i:02d}", f, can_node, None))
+    write_vectors(tmp_path, vecs)
+    assert sum(v[2] is not None for v in vecs) >= 10  # classic CAN is exercised too
+    for name, _, _, _ in vecs:
+        proc = _run(harness, str(tmp_path), name)
+        checks = [line for line in proc.stdout.splitlines() if line.startswith("CHECK ")]
+        assert proc.returncode == 0 and checks and all(c.endswith(" OK") for c in checks), (name, proc.stdout[-2000:])
 
 
 def test_c_skips_negative_vectors(harness: Path) -> None:
