@@ -7,11 +7,14 @@ algebra is reorganised, without approximation:
    and the unbalance only loads lateral DOF, so only those n = 4 * nodes are kept.
 2. Synchronous dynamic stiffness (ROSS's `transfer_matrix` with speed = frequency = w):
        Z(w) = K + Kb(w) - w^2 M + i w (C + Cb(w) + w G).
-   Split Kb + i w Cb = Kc + D(w, c) with a constant isotropic reference stiffness Kc at the
-   bearings. The rest, Z0(s) = (K + Kc) + s C + s^2 (M - i G) with s = i w, is a quadratic
-   matrix polynomial; its linearisation (A0 + s A1) z = [f; 0] has the eigen-decomposition
-   A0 V = -A1 V Lambda, hence Z0(s)^-1 = V_top (s - Lambda)^-1 (A1 V)^-1 [I; 0]: every speed
-   costs a diagonal scaling instead of a factorisation.
+   Split Kb + i w Cb = Kc + D(w, c) with a constant isotropic *complex* reference stiffness
+   Kc at the bearings (film stiffness and damping at mid speed; the damping part keeps Z0
+   regular at every real speed, see `ImbalanceSolver.__init__`). The rest,
+   Z0(s) = (K + Kc) + s C + s^2 (M - i G) with s = i w, is a quadratic matrix polynomial
+   (a pencil in w^2 when the shaft is undamped, C = 0); its linearisation
+   (A0 + s A1) z = [f; 0] has the eigen-decomposition A0 V = -A1 V Lambda, hence
+   Z0(s)^-1 = V_top (s - Lambda)^-1 (A1 V)^-1 [I; 0]: every speed costs a diagonal scaling
+   instead of a factorisation.
 3. The bearing part D (4 x 4: x, y at two bearings) is added back exactly with the
    Woodbury identity: q = h - H_B (I + D A)^-1 D h_B, where h = Z0^-1 f, A = B^T Z0^-1 B.
 4. The unbalance force is ROSS's: F_x = m w^2 e^{i phi}, F_y = -i m w^2 e^{i phi}. A location
@@ -38,16 +41,34 @@ __all__ = [
     "SOLVER_VERSION",
     "Response",
     "ImbalanceSolver",
+    "MIN_SPEED",
+    "as_params",
     "validate_inputs",
     "shape_function_loads",
     "blas_single_thread",
 ]
 
-SOLVER_VERSION = "modal-woodbury-1"
+SOLVER_VERSION = "modal-woodbury-2"
 """Changes whenever the solver's numbers could change; datasets record it."""
 
 _LAT = (0, 1, 3, 4)  # x, y, alpha, beta within ROSS's 6 DOF per node
+_MIN_LOSS = 0.1  # least loss factor Im / Re of the reference support (see ImbalanceSolver.__init__)
 _THREADS = ThreadpoolController()  # found once: a fresh threadpool_limits() costs ~0.3 ms per call
+
+
+MIN_SPEED = 1e-6
+"""rad/s. Speeds in [0, MIN_SPEED) return exactly 0, the limit at standstill. The response
+falls like w^2 (probes between the bearings) to w^2.25 (probes at the bearings, whose film
+stiffens as w -> 0), so at MIN_SPEED it is below 1e-18 of its peak (measured: 4e-20 on the
+compressor, 4e-19 on the test rig). Far lower (< ~1e-20 rad/s) the film eccentricity rounds
+to 1 and the short-bearing coefficients are no longer representable (NaN near 4e-30)."""
+
+
+def _positive_int(name: str, value) -> int:
+    """`value` as an int >= 1; ValueError naming `name` otherwise (bool and floats refused)."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
 
 
 def blas_single_thread():
@@ -70,25 +91,68 @@ class Response:
         return np.abs(self.complex_m) * 1e6
 
 
-def validate_inputs(spec: RotorSpec, params: np.ndarray, speeds: np.ndarray | None = None) -> None:
-    """Raise ValueError naming the first parameter that is non-finite or out of its range."""
-    params = np.asarray(params, dtype=float)
-    if params.ndim != 2 or params.shape[1] != len(PARAMETER_NAMES):
+def _real_array(name: str, a) -> np.ndarray:
+    """`a` as a float array; ValueError naming `name` for complex or non-numeric input."""
+    arr = np.asarray(a)
+    if np.iscomplexobj(arr):
+        raise ValueError(f"{name} must be real, got complex values (dtype {arr.dtype})")
+    try:
+        return arr.astype(float)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name} must be numeric, got dtype {arr.dtype}: {err}") from err
+
+
+def as_params(params) -> np.ndarray:
+    """Parameter sets as a real (n, 4) array; one set may be given as (4,).
+
+    ValueError, with the shape given, for any other shape and for complex input.
+    """
+    arr = _real_array("params", params)
+    if arr.ndim == 1 and arr.size == len(PARAMETER_NAMES):
+        arr = arr[None, :]
+    if arr.ndim != 2 or arr.shape[1] != len(PARAMETER_NAMES):
         raise ValueError(
-            f"params must have shape (n, {len(PARAMETER_NAMES)}) for {PARAMETER_NAMES}, got {params.shape}"
+            f"params must have shape (n, {len(PARAMETER_NAMES)}) for {PARAMETER_NAMES} "
+            f"(or ({len(PARAMETER_NAMES)},) for one set), got shape {np.shape(params)}"
         )
+    return arr
+
+
+def validate_inputs(spec: RotorSpec, params: np.ndarray, speeds: np.ndarray | None = None) -> None:
+    """Raise ValueError naming the first bad value: its row (and column), parameter, value and range.
+
+    params: (n, 4) or (4,); speeds: (s,) shared or (n, s) per row, rad/s. Complex input and
+    wrong shapes are refused with the shape given.
+    """
+    params = as_params(params)
     for j, name in enumerate(PARAMETER_NAMES):
-        _check_column(spec, name, params[:, j])
+        _check_column(spec, name, params[:, j], "params row {}")
     if speeds is not None:
-        _check_column(spec, "speed", np.asarray(speeds, dtype=float).ravel())
+        speeds = _real_array("speeds", speeds)
+        if speeds.ndim > 2 or (speeds.ndim == 2 and speeds.shape[0] != params.shape[0]):
+            raise ValueError(
+                f"speeds must have shape (s,) or ({params.shape[0]}, s) for {params.shape[0]} parameter sets, "
+                f"got shape {speeds.shape}"
+            )
+        if speeds.ndim == 2:
+            s = speeds.shape[1]
+            _check_column(spec, "speed", speeds.ravel(), "speeds row {}", lambda i: (i // s, i % s))
+        else:
+            _check_column(spec, "speed", speeds.ravel(), "speeds[{}]")
 
 
-def _check_column(spec: RotorSpec, name: str, col: np.ndarray) -> None:
+def _check_column(spec: RotorSpec, name: str, col: np.ndarray, where: str, index=lambda i: i) -> None:
+    """Raise for the first non-finite or out-of-range value, prefixed with where.format(index(i))."""
     r = spec.ranges[name]
     bad = ~np.isfinite(col) | (col < r.low) | (col > r.high)
     if bad.any():
         i = int(np.argmax(bad))
-        r.check(float(col[i]))  # raises with the parameter, value and range
+        pos = index(i)
+        label = where.format(pos if not isinstance(pos, tuple) else f"{pos[0]}, column {pos[1]}")
+        try:
+            r.check(float(col[i]))  # raises with the parameter, value and range
+        except ValueError as err:
+            raise ValueError(f"{label}: {err}") from None
 
 
 def shape_function_loads(xi: np.ndarray, length: np.ndarray, phi: np.ndarray) -> np.ndarray:
@@ -136,43 +200,59 @@ class ImbalanceSolver:
         self._bearing_dofs = np.array(
             [[idx[nd * spec.node_at(b.x, b.name) + d] for d in (0, 1)] for b in spec.bearings]
         )  # (2 bearings, 2)
-        # Reference stiffness: the mean direct stiffness at mid clearance and mid speed keeps
-        # Z0 well conditioned and the Woodbury correction small.
+        # Reference support Kc: a constant isotropic complex stiffness k_ref [N/m] at each
+        # bearing, the mean direct film dynamic stiffness K + i w C at mid clearance and mid
+        # speed. Its imaginary part (the film damping at mid speed, held constant like a loss
+        # factor) keeps Z0 regular on the whole real speed axis: with a real k_ref the reference
+        # system is undamped and singular at its own natural frequencies, where the Woodbury
+        # correction cancels two huge terms (relative error ~1e-16 / |w / w_ref - 1|, up to 1
+        # on the pole). The loss factor is at least _MIN_LOSS so that a support without film
+        # damping cannot bring the poles back. Any constant is exact (D takes the rest); a
+        # constant keeps Z0 a pencil in w^2, so the undamped-shaft path below still applies.
         mid_c = np.array([0.5 * (spec.ranges[c].low + spec.ranges[c].high) for c in ("c_left", "c_right")])
         mid_w = max(0.5 * (spec.ranges["speed"].low + spec.ranges["speed"].high), 1.0)
         k_mid = self._film(np.full((1, 1), mid_w), mid_c[None, None, :])[0, 0]  # (2, 2, 2)
-        self._k_ref = np.array([0.5 * (k_mid[b, 0, 0] + k_mid[b, 1, 1]).real for b in range(2)])
+        k_dir = np.array([0.5 * (k_mid[b, 0, 0] + k_mid[b, 1, 1]) for b in range(2)])
+        self._k_ref = k_dir.real + 1j * np.maximum(k_dir.imag, _MIN_LOSS * np.abs(k_dir.real))
         for b in range(2):
             for d in (0, 1):
                 i = self._bearing_dofs[b, d]
                 K[i, i] += self._k_ref[b]
 
-        Mc = M - 1j * G
+        # Symmetric diagonal scaling of the DOF, S = |diag K'|^-1/2, before the eigen-
+        # decomposition: translations (~1e9 N/m) and rotations (~1e4 N m/rad) then carry equal
+        # weight, which makes the modal reconstruction ~10x more accurate (measured on both
+        # model files against a dense solve). Z0^-1 = S (S Z0 S)^-1 S.
+        S = 1.0 / np.sqrt(np.abs(np.diag(K)))
+        Ks = S[:, None] * K * S[None, :]
+        Ms = S[:, None] * (M - 1j * G) * S[None, :]  # synchronous mass Mc = M - i G, scaled
         if not C.any():
             # Undamped shaft: Z0 = K' - w^2 Mc is a linear pencil in w^2; K' v = mu Mc v gives
             # Z0^-1 = V (mu - w^2)^-1 (Mc V)^-1 at half the size of the general case.
-            mu, V = sla.eig(K, Mc)
-            W = np.linalg.solve(Mc @ V, np.eye(n, dtype=complex))
+            mu, Vs = sla.eig(Ks, Ms)
+            W = np.linalg.solve(Ms @ Vs, np.eye(n, dtype=complex)) * S[None, :]
             self._quadratic = True
             self._lam = mu
         else:
             # General case: linearise in s = i w with the second block scaled by a typical
-            # frequency sc [rad/s], which balances K (~1e11 N/m) against sc^2 M; unscaled the
+            # frequency sc [rad/s], which balances K' against sc^2 Mc; unscaled the
             # decomposition loses ~1e-4 of accuracy, scaled ~1e-10.
             sc = max(self.spec.ranges["speed"].high, 1.0)
+            Cs = S[:, None] * C * S[None, :]
             Z = np.zeros((n, n), dtype=complex)
-            A0 = np.block([[K, Z], [Z, -(sc**2) * Mc]])
-            A1 = np.block([[C.astype(complex), sc * Mc], [sc * Mc, Z]])
-            lam, V = sla.eig(A0, -A1)
-            W = np.linalg.solve(A1 @ V, np.eye(2 * n, n, dtype=complex))  # (A1 V)^-1 [I; 0]
+            A0 = np.block([[Ks, Z], [Z, -(sc**2) * Ms]])
+            A1 = np.block([[Cs.astype(complex), sc * Ms], [sc * Ms, Z]])
+            lam, Vs = sla.eig(A0, -A1)
+            W = np.linalg.solve(A1 @ Vs, np.eye(2 * n, n, dtype=complex)) * S[None, :]  # (A1 V)^-1 [I; 0] S
             self._quadratic = False
             self._lam = lam
+        V = S[:, None] * Vs[:n]  # modal shapes in physical lateral DOF (top block of the linearisation)
         probe_dofs = np.array(
             [[idx[nd * spec.node_at(p.x, p.name) + d] for d in (0, 1)] for p in spec.probes]
         )  # (n_probes, 2)
         ang = np.array([p.angle for p in spec.probes])
         # Output rows (in modal coordinates): probe directions, then the 4 bearing DOF.
-        Vt = V[:n]
+        Vt = V
         self._V_out = np.concatenate(
             [
                 np.cos(ang)[:, None] * Vt[probe_dofs[:, 0]] + np.sin(ang)[:, None] * Vt[probe_dofs[:, 1]],
@@ -267,19 +347,26 @@ class ImbalanceSolver:
     def response(self, params: np.ndarray, speeds: np.ndarray, *, check: bool = True, chunk: int = 256) -> Response:
         """Complex 1X probe response for every parameter set at its speeds.
 
-        params: (n, 4) [magnitude kg m, location m, c_left m, c_right m].
-        speeds: (s,) rad/s shared by all parameter sets, or (n, s) one run-up per set.
+        params: (n, 4) [magnitude kg m, location m, c_left m, c_right m], or (4,) for one set.
+        speeds: (s,) rad/s shared by all parameter sets, or (n, s) one run-up per set. Speeds
+            below MIN_SPEED (1e-6 rad/s) return exactly 0, the standstill limit (see MIN_SPEED).
+        check: validate ranges (shapes, complex input and `chunk` are always checked).
+        chunk: parameter sets per vectorised block (memory ~ chunk x s x modes), a positive int.
         Returns a :class:`Response` with complex_m (n, s, n_probes), metres.
         """
-        params = np.atleast_2d(np.asarray(params, dtype=float))
-        speeds = np.asarray(speeds, dtype=float)
+        chunk = _positive_int("chunk", chunk)
+        params = as_params(params)
         n = params.shape[0]
+        raw_speeds = speeds
+        speeds = _real_array("speeds", speeds)
         if speeds.ndim <= 1:
             speeds = np.broadcast_to(np.atleast_1d(speeds)[None, :], (n, np.atleast_1d(speeds).size))
-        elif speeds.shape[0] != n:
-            raise ValueError(f"speeds has {speeds.shape[0]} rows for {n} parameter sets")
+        elif speeds.ndim > 2 or speeds.shape[0] != n:
+            raise ValueError(
+                f"speeds must have shape (s,) or ({n}, s) for {n} parameter sets, got shape {np.shape(raw_speeds)}"
+            )
         if check:
-            validate_inputs(self.spec, params, speeds)
+            validate_inputs(self.spec, params, raw_speeds)
         out = np.empty((n, speeds.shape[1], self.n_probes), dtype=complex)
         # One BLAS thread: the products here are small and memory-bound; OpenBLAS threads make
         # them 3-20x slower (measured: docs/simulator.md), worst when other work shares the cores.
@@ -292,7 +379,7 @@ class ImbalanceSolver:
     def _solve(self, params: np.ndarray, w: np.ndarray, g: np.ndarray) -> np.ndarray:
         """Core: params (n, 4), w (n, s) rad/s, g (n, 2n) -> (n, s, n_probes) complex, m."""
         n, s = w.shape
-        live = w > 0  # the unbalance force ~ w^2 vanishes at standstill
+        live = w >= MIN_SPEED  # below it the standstill limit 0 (see MIN_SPEED)
         w_safe = np.where(live, w, 1.0)
         E = self._resolvent(w_safe)  # (n, s, modes)
         P = self.n_probes

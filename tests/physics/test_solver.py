@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
+import scipy.linalg as sla
 
 from offline_tools.physics.solver import ImbalanceSolver, shape_function_loads
 
@@ -92,6 +95,31 @@ def test_linear_in_magnitude_and_batch_equals_single(solver):
     np.testing.assert_allclose(own[1], batch[1][::-1], rtol=1e-12)
 
 
+def _dense_probe_response(solver: ImbalanceSolver, p: np.ndarray, w: float) -> np.ndarray:
+    """Probe phasors (n_probes,) [m] from one dense solve of Z(w) q = f, imbalance p on a node."""
+    spec, lat = solver.spec, solver.lateral
+    nd = 6
+    idx = {k: i for i, k in enumerate([nd * n + d for n in range(len(spec.nodes_x)) for d in (0, 1, 3, 4)])}
+    K = lat["K"].astype(complex)
+    Cw = lat["C"] + w * lat["G"]
+    k, c = solver.film_coefficients(w, p[2], p[3])
+    for b in range(2):
+        dofs = solver.bearing_dofs[b]
+        K[np.ix_(dofs, dofs)] += k[b]
+        Cw[np.ix_(dofs, dofs)] += c[b]
+    Z = K - w**2 * lat["M"] + 1j * w * Cw
+    node = spec.node_at(p[1], "imbalance")
+    f = np.zeros(K.shape[0], dtype=complex)
+    f[idx[nd * node]] = p[0] * w**2
+    f[idx[nd * node + 1]] = -1j * p[0] * w**2
+    q = np.linalg.solve(Z, f)
+    out = []
+    for pr in spec.probes:
+        n = spec.node_at(pr.x, "probe")
+        out.append(q[idx[nd * n]] * np.cos(pr.angle) + q[idx[nd * n + 1]] * np.sin(pr.angle))
+    return np.array(out)
+
+
 def test_general_damped_path_equals_direct_solve(spec):
     """With shaft damping the solver uses the 2n linearisation; compare with a dense solve."""
     from offline_tools.physics.ross_model import RotorMatrices, rotor_matrices
@@ -104,26 +132,84 @@ def test_general_damped_path_equals_direct_solve(spec):
     p = np.array([4e-4, spec.disks[3].x, 7e-5, 1.2e-4])
     speeds = np.array([300.0, 2500.0])
     ours = s.response(p[None, :], speeds).complex_m[0]
-    lat, nd = s.lateral, m.number_dof
-    node = spec.node_at(p[1], "d")
-    idx = {k: i for i, k in enumerate([nd * n + d for n in range(m.n_nodes) for d in (0, 1, 3, 4)])}
     for j, w in enumerate(speeds):
-        K = lat["K"].astype(complex)
-        Cw = lat["C"] + w * lat["G"]
-        k, c = s.film_coefficients(w, p[2], p[3])
-        for b in range(2):
-            dofs = s.bearing_dofs[b]
-            K[np.ix_(dofs, dofs)] += k[b]
-            Cw[np.ix_(dofs, dofs)] += c[b]
-        Z = K - w**2 * lat["M"] + 1j * w * Cw
-        f = np.zeros(K.shape[0], dtype=complex)
-        f[idx[nd * node]] = p[0] * w**2
-        f[idx[nd * node + 1]] = -1j * p[0] * w**2
-        q = np.linalg.solve(Z, f)
-        for i, pr in enumerate(spec.probes):
-            n = spec.node_at(pr.x, "p")
-            ref = q[idx[nd * n]] * np.cos(pr.angle) + q[idx[nd * n + 1]] * np.sin(pr.angle)
-            assert abs(ours[j, i] - ref) <= 1e-8 * np.abs(q).max()
+        ref = _dense_probe_response(s, p, w)
+        assert np.abs(ours[j] - ref).max() <= 1e-8 * np.abs(ref).max()
+
+
+def _undamped_reference_poles(solver: ImbalanceSolver) -> np.ndarray:
+    """Natural frequencies [rad/s] in the speed range of shaft + disks on real isotropic springs.
+
+    The springs are the mean direct film stiffness at mid clearance and mid speed: the
+    reference system of solver version 1, singular at these speeds (issue 14).
+    """
+    spec, lat = solver.spec, solver.lateral
+    r = spec.ranges
+    mid_w = 0.5 * (r["speed"].low + r["speed"].high)
+    mid_c = [0.5 * (r[c].low + r[c].high) for c in ("c_left", "c_right")]
+    k, _ = solver.film_coefficients(mid_w, *mid_c)
+    K = lat["K"].astype(complex)
+    for b in range(2):
+        for d in solver.bearing_dofs[b]:
+            K[d, d] += 0.5 * (k[b, 0, 0] + k[b, 1, 1])
+    mu = sla.eigvals(K, lat["M"] - 1j * lat["G"])  # synchronous: Z0(w) = K' - w^2 (M - i G)
+    w = np.sqrt(mu.real[mu.real > 0])
+    return np.sort(w[w <= r["speed"].high])
+
+
+def _own_reference_poles(solver: ImbalanceSolver) -> np.ndarray:
+    """|Re| of the current reference system's poles on the speed axis [rad/s], in range."""
+    lam = solver._lam
+    w = np.sqrt(np.maximum(lam.real, 0.0)) if solver._quadratic else np.abs(lam.imag)  # mu = w^2 or s = i w
+    return np.sort(w[(w >= 1.0) & (w <= solver.spec.ranges["speed"].high)])
+
+
+@pytest.mark.parametrize("which", ["compressor", "rig"])
+def test_exact_at_and_around_every_reference_pole(which, solver, rig_solver):
+    """<= 1e-8 of the dense direct solve at, and within 1e-12..1e-3 relative of, every pole of
+    the reference system (old undamped springs and the solver's own), where a Woodbury
+    correction on an undamped reference cancels huge terms (1.2e-3 error at 2647.4 rad/s)."""
+    s = solver if which == "compressor" else rig_solver
+    r = s.spec.ranges
+    poles = np.concatenate([_undamped_reference_poles(s), _own_reference_poles(s)])
+    assert _undamped_reference_poles(s).size >= 4  # both files have reference poles in range
+    offsets = np.array([0.0, 1e-12, -1e-12, 1e-9, -1e-9, 1e-6, -1e-6, 1e-3, -1e-3])
+    speeds = np.clip((poles[:, None] * (1 + offsets)).ravel(), 1.0, r["speed"].high)
+    speeds = np.concatenate([speeds, np.nextafter(poles, np.inf), np.nextafter(poles, 0)])
+    xs = np.array(s.spec.nodes_x)
+    node_x = xs[(xs >= r["location"].low) & (xs <= r["location"].high)][1]
+    for cl, cr in ((r["c_left"].low, r["c_right"].high), (0.5 * (r["c_left"].low + r["c_left"].high),) * 2):
+        p = np.array([0.5 * r["magnitude"].high, node_x, cl, cr])
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # no division by zero on a pole
+            ours = s.response(p[None, :], speeds).complex_m[0]
+        for j, w in enumerate(speeds):
+            ref = _dense_probe_response(s, p, w)
+            err = np.abs(ours[j] - ref).max() / np.abs(ref).max()
+            assert err <= 1e-8, f"{which}: rel. error {err:.2e} at {w!r} rad/s, c = {cl}, {cr}"
+
+
+def test_tiny_positive_speeds_give_the_standstill_limit(solver, rig_solver):
+    """Positive speeds far below 1 rad/s are exactly 0 without warnings (they gave NaN below
+    ~4e-30); from MIN_SPEED = 1e-6 rad/s up the response is finite and already negligible."""
+    for s in (solver, rig_solver):
+        r = s.spec.ranges
+        mid_x = 0.5 * (r["location"].low + r["location"].high)
+        p = np.array([[r["magnitude"].high, mid_x, r["c_left"].low, r["c_right"].low]])
+        tiny = np.array([5e-324, 1e-300, 4e-30, 1e-30, 1e-20, 5e-7])
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            assert np.all(s.response(p, tiny).complex_m == 0)
+            low = s.response(p, np.array([1e-6, 2e-6])).complex_m[0]
+        assert np.all(np.isfinite(low)) and np.all(np.abs(low) > 0)
+        # w^2 (force) to w^2.25 (stiffening film at a bearing probe): the low-speed regime is resolved
+        ratio = np.abs(low[1]) / np.abs(low[0])
+        assert np.all((ratio > 3.99) & (ratio < 4.8))
+        peak = np.abs(s.response(p, np.linspace(1.0, r["speed"].high, 400)).complex_m).max()
+        assert np.abs(low[0]).max() < 1e-18 * peak
+    from offline_tools.physics.solver import MIN_SPEED
+
+    assert MIN_SPEED == 1e-6  # the value the docs and the checks above use
 
 
 @pytest.mark.parametrize(
