@@ -4,6 +4,11 @@ One query = one parameter set evaluated at a run-up of `n_speeds` speeds. The RO
 is the exact one (a rotor built per speed, so each bearing table holds that speed: see
 `ross_model`); the time of ROSS's ordinary use (one rotor with a smoothing-spline bearing
 table over all speeds, one call) and its deviation from the exact answer are reported too.
+
+The evenly spaced run-up never lands on a natural frequency of the undamped reference system
+(shaft and disks on the mean film springs), where solver version 1 lost its accuracy; the
+first case is therefore also compared with ROSS at each of those speeds and 1e-9 relative on
+either side of it (`max_rel_err_at_reference_poles`).
 """
 
 from __future__ import annotations
@@ -11,12 +16,13 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import scipy.linalg as sla
 
 from . import ross_model
 from .rotor_model import RotorSpec
 from .solver import ImbalanceSolver
 
-__all__ = ["random_node_cases", "run_benchmark"]
+__all__ = ["random_node_cases", "undamped_reference_poles", "run_benchmark"]
 
 
 def random_node_cases(spec: RotorSpec, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -32,6 +38,21 @@ def random_node_cases(spec: RotorSpec, n: int, rng: np.random.Generator) -> np.n
             rng.uniform(r["c_right"].low, r["c_right"].high, n),
         ]
     )
+
+
+def undamped_reference_poles(solver: ImbalanceSolver) -> np.ndarray:
+    """Natural frequencies [rad/s] within the speed range of shaft + disks on real isotropic springs
+    equal to the mean direct film stiffness at mid clearance and mid speed (synchronous, Z = K' - w^2 (M - i G))."""
+    r = solver.spec.ranges
+    mid_w = 0.5 * (r["speed"].low + r["speed"].high)
+    k, _ = solver.film_coefficients(mid_w, *(0.5 * (r[c].low + r[c].high) for c in ("c_left", "c_right")))
+    K = solver.lateral["K"].astype(complex)
+    for b in range(2):
+        for d in solver.bearing_dofs[b]:
+            K[d, d] += 0.5 * (k[b, 0, 0] + k[b, 1, 1])
+    mu = sla.eigvals(K, solver.lateral["M"] - 1j * solver.lateral["G"])
+    w = np.sqrt(mu.real[mu.real > 0])
+    return np.sort(w[w <= r["speed"].high])
 
 
 def run_benchmark(
@@ -60,8 +81,15 @@ def run_benchmark(
         if progress is not None:
             progress(1)
 
-    # ROSS's ordinary use: one rotor whose bearing tables span the run-up, one call.
+    # At and beside the undamped reference system's natural frequencies (not timed).
     p = cases[0]
+    poles = undamped_reference_poles(solver)
+    at = np.clip((poles[:, None] * (1 + np.array([-1e-9, 0.0, 1e-9]))).ravel(), r.low, r.high)
+    ref = ross_model.ross_unbalance_response(spec, p[0], spec.node_at(p[1], "x"), p[2], p[3], at)
+    ours = solver.response(p[None, :], at).complex_m[0]
+    pole_err = float((np.abs(ours - ref).max(axis=1) / np.abs(ref).max(axis=1)).max())
+
+    # ROSS's ordinary use: one rotor whose bearing tables span the run-up, one call.
     live = speeds[speeds > 0]
     t0 = time.perf_counter()
     table = ross_model.ross_table_response(spec, p[0], spec.node_at(p[1], "x"), p[2], p[3], live)
@@ -93,6 +121,8 @@ def run_benchmark(
         "speedup_single": ross_q / single_s,
         "speedup_batched": ross_q / batched_s,
         "max_rel_err": worst,
+        "reference_poles_rad_s": [float(w) for w in poles],
+        "max_rel_err_at_reference_poles": pole_err,
         "batch": batch,
         "ours_build_s": build_s,
         "ross_table_s_per_query": table_s,
