@@ -9,8 +9,15 @@ equal-count bins, and give bin j the factor S_j = mean(z^2), z = error / predict
 remember the bin's largest predicted variance. Apply (Algorithm 6): a query variance takes
 the factor of the first bin whose stored maximum is >= it (a sorted search over the bin
 maxima; above the last maximum the last bin's factor, below the first the first's) and is
-multiplied by it. With that rule every fitting point lands in its own bin, so the per-bin
-mean of corrected z^2 on the fitting set is exactly 1.
+multiplied by it.
+
+Ties: the apply rule sends every copy of a tied variance to the lowest bin whose maximum
+reaches it, so the fit never splits a tie across a boundary -- after the equal-count cut, a
+point belongs to the bin the apply rule gives it, and two bins with the same maximum merge
+(the fitted calibrator then has fewer bins than asked: `factors.size`). With
+that, every fitting point is corrected by the factor of the bin it was averaged in, and the
+per-bin mean of corrected z^2 on the fitting set is exactly 1, ties or not. (Without it, a
+tie across a boundary left the bins of a real fitting set at 1.28 and 1.42: issue 14.)
 """
 
 from __future__ import annotations
@@ -37,26 +44,50 @@ class BinwiseVarianceScaler:
     factors: np.ndarray = field(default_factory=lambda: np.empty(0))
 
     def fit(self, y_true: np.ndarray, y_pred: np.ndarray, var_pred: np.ndarray) -> BinwiseVarianceScaler:
-        """Fit on a correction set: true and predicted values (n,) and predicted variances (n,) > 0."""
+        """Fit on a correction set: true and predicted values (n,) and predicted variances (n,) > 0.
+
+        ValueError for unequal lengths, non-finite values, variances <= 0, more bins than
+        points, and a bin whose errors are all zero (its factor would be 0: a variance of 0).
+        """
         y_true, y_pred, var = (np.asarray(a, dtype=float).ravel() for a in (y_true, y_pred, var_pred))
         if not (y_true.size == y_pred.size == var.size):
             raise ValueError(f"length mismatch: {y_true.size}, {y_pred.size}, {var.size}")
         if self.n_bins < 1 or var.size < self.n_bins:
             raise ValueError(f"need 1 <= n_bins <= number of points, got n_bins={self.n_bins}, n={var.size}")
+        for name, a in (("y_true", y_true), ("y_pred", y_pred)):
+            if not np.all(np.isfinite(a)):
+                i = int(np.argmax(~np.isfinite(a)))
+                raise ValueError(f"{name} must be finite, got {float(a[i])!r} at index {i}")
         if not np.all(np.isfinite(var)) or np.any(var <= 0):
             raise ValueError("predicted variances must be finite and > 0")
         order = np.argsort(var, kind="stable")
+        maxima = np.unique([var[b].max() for b in np.array_split(order, self.n_bins)])  # sorted, ties merged
+        # The apply rule's bin of every point; each bin holds at least its own maximum, as the
+        # maxima are distinct.
+        member = np.searchsorted(maxima, var, side="left")
         z2 = (y_true - y_pred) ** 2 / var
-        bins = np.array_split(order, self.n_bins)
-        self.bin_max_var = np.array([var[b].max() for b in bins])
-        self.factors = np.array([z2[b].mean() for b in bins])
+        factors = np.bincount(member, weights=z2, minlength=maxima.size) / np.bincount(member, minlength=maxima.size)
+        if np.any(factors <= 0):
+            j = int(np.argmax(factors <= 0))
+            raise ValueError(
+                f"BVS bin {j} (variances up to {float(maxima[j])!r}) has zero error on all its points: "
+                "its factor would be 0; use fewer bins or check the correction set"
+            )
+        self.bin_max_var = maxima
+        self.factors = factors
         return self
 
     def transform(self, var_pred: np.ndarray) -> np.ndarray:
-        """Corrected variances, same shape as `var_pred`."""
+        """Corrected variances, same shape as `var_pred` (finite, >= 0; ValueError otherwise)."""
         if self.factors.size == 0:
             raise RuntimeError("BinwiseVarianceScaler is not fitted")
         var = np.asarray(var_pred, dtype=float)
+        bad = ~np.isfinite(var) | (var < 0)
+        if bad.any():
+            v = var.ravel()[int(np.argmax(bad.ravel()))]
+            raise ValueError(
+                f"predicted variances must be finite and >= 0, got {int(bad.sum())} bad, e.g. {float(v)!r}"
+            )
         j = np.searchsorted(self.bin_max_var, var, side="left")
         return var * self.factors[np.minimum(j, self.factors.size - 1)]
 

@@ -12,8 +12,9 @@ All are fit/transform objects on (y_true, y_pred, var_pred) of one output:
   (scikit-learn's IsotonicRegression);
 - BVS itself lives in ``edge_runtime.variance_scaling`` because the device applies it.
 
-:func:`choose_bin_count` sweeps the BVS bin count on the correction set and picks the
-smallest count after which neither ENCE nor ZVE on the test set improves by more than noise.
+:func:`choose_bin_count` sweeps the BVS bin count by K-fold cross-validation inside the
+correction set and picks the smallest count after which neither ENCE nor ZVE improves by
+more than noise. The test set plays no part in the choice, so scores on it are unbiased.
 """
 
 from __future__ import annotations
@@ -24,9 +25,9 @@ import numpy as np
 
 from edge_runtime.variance_scaling import BinwiseVarianceScaler
 
-from .metrics import ence, equal_count_bins, zve
+from .metrics import check_predictions, ence, equal_count_bins, gaussian_floors, zve
 
-__all__ = ["GlobalScaler", "IsotonicScaler", "BinSweep", "choose_bin_count", "weighted_median"]
+__all__ = ["GlobalScaler", "IsotonicScaler", "BinSweep", "choose_bin_count", "sweep_on_test", "weighted_median"]
 
 
 def weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
@@ -46,7 +47,7 @@ class GlobalScaler:
     factor: float = float("nan")
 
     def fit(self, y_true, y_pred, var_pred) -> GlobalScaler:
-        y_true, y_pred, var = (np.asarray(a, dtype=float).ravel() for a in (y_true, y_pred, var_pred))
+        y_true, y_pred, var = check_predictions(y_true, y_pred, var_pred)
         err2 = (y_true - y_pred) ** 2
         if self.method == "nll":
             self.factor = float(np.mean(err2 / var))
@@ -74,7 +75,7 @@ class IsotonicScaler:
     def fit(self, y_true, y_pred, var_pred) -> IsotonicScaler:
         from sklearn.isotonic import IsotonicRegression
 
-        y_true, y_pred, var = (np.asarray(a, dtype=float).ravel() for a in (y_true, y_pred, var_pred))
+        y_true, y_pred, var = check_predictions(y_true, y_pred, var_pred)
         self._iso = IsotonicRegression(increasing=True, out_of_bounds="clip").fit(var, (y_true - y_pred) ** 2)
         return self
 
@@ -85,44 +86,95 @@ class IsotonicScaler:
 
 @dataclass(frozen=True)
 class BinSweep:
-    """ENCE and ZVE on the test set for each BVS bin count (counts[i] -> ence[i], zve[i])."""
+    """Cross-validated ENCE and ZVE for each BVS bin count (counts[i] -> ence[i], zve[i]).
+
+    ence: mean over folds; zve: exp of the mean ln ZVE over folds; both on held-out folds of
+    the correction set, `eval_bins` validation bins per fold. `test_ence`/`test_zve`, when
+    set, are the same curves on the test set, for display only (never used to choose).
+    """
 
     counts: np.ndarray
     ence: np.ndarray
     zve: np.ndarray
     chosen: int
+    n_folds: int
+    eval_bins: int
+    test_ence: np.ndarray | None = None
+    test_zve: np.ndarray | None = None
+
+
+def _folds(n: int, n_folds: int, groups: np.ndarray | None, rng: np.random.Generator) -> list[np.ndarray]:
+    """Held-out row indices of each fold; whole groups (e.g. run-ups) stay in one fold."""
+    if groups is None:
+        return np.array_split(rng.permutation(n), n_folds)
+    groups = np.asarray(groups).ravel()
+    if groups.size != n:
+        raise ValueError(f"groups has {groups.size} entries for {n} rows")
+    uniq, inv = np.unique(groups, return_inverse=True)
+    if uniq.size < n_folds:
+        raise ValueError(f"need at least {n_folds} groups for {n_folds} folds, got {uniq.size}")
+    fold_of_group = np.empty(uniq.size, dtype=int)
+    fold_of_group[rng.permutation(uniq.size)] = np.arange(uniq.size) % n_folds
+    return [np.flatnonzero(fold_of_group[inv] == f) for f in range(n_folds)]
 
 
 def choose_bin_count(
     corr: tuple[np.ndarray, np.ndarray, np.ndarray],
-    test: tuple[np.ndarray, np.ndarray, np.ndarray],
     max_bins: int = 40,
-    eval_bins: int = 40,
+    points_per_eval_bin: int = 250,
+    n_folds: int = 5,
+    groups: np.ndarray | None = None,
     tol: float = 0.5,
+    rng: np.random.Generator | None = None,
 ) -> BinSweep:
-    """Sweep BVS bin counts 1..max_bins fitted on `corr`, scored on `test` (each (y, mu, var)).
+    """Choose the BVS bin count by K-fold cross-validation on the correction set `corr` = (y, mu, var).
 
-    The chosen count is the smallest m for which no larger count lowers ENCE by more than
-    `tol` times its finite-sample floor 1/sqrt(pi k), nor ln ZVE by more than `tol` times its
-    floor 2/sqrt(pi k), k = test points per evaluation bin: smaller gains are sampling noise
-    (a perfectly calibrated model scatters by about that much from one fit to the next).
+    For each count m = 1..max_bins, BVS is fitted on K-1 folds and ENCE and ln ZVE are taken
+    on the held-out fold with validation bins of `points_per_eval_bin` points, then averaged
+    over the folds. `groups` (e.g. the run-up id of each row) keeps correlated rows in one
+    fold. The chosen count is the smallest m for which no larger count lowers that ENCE by more
+    than `tol` times its Gaussian finite-sample floor, nor ln ZVE by more than `tol` times
+    ln of its floor (:func:`gaussian_floors`, k points per bin): smaller gains are sampling
+    noise. `rng` (default seed 0) draws the folds.
     """
+    y, mu, var = check_predictions(*corr)
+    rng = np.random.default_rng(0) if rng is None else rng
+    folds = _folds(y.size, n_folds, groups, rng)
+    held_min = min(f.size for f in folds)
+    eval_bins = max(1, held_min // points_per_eval_bin)
+    if y.size - max(f.size for f in folds) < max_bins or held_min < 2:
+        raise ValueError(f"{y.size} correction points are too few for {n_folds} folds and {max_bins} bins")
     counts = np.arange(1, max_bins + 1)
-    e = np.empty(counts.size)
-    z = np.empty(counts.size)
-    for i, m in enumerate(counts):
-        bvs = BinwiseVarianceScaler(n_bins=int(m)).fit(*corr)
-        v = bvs.transform(test[2])
-        e[i] = ence(test[0], test[1], v, eval_bins)
-        z[i] = zve(test[0], test[1], v, eval_bins)
-    lz = np.log(z)
-    k = np.asarray(test[2]).size / eval_bins
-    floor_e, floor_z = 1 / np.sqrt(np.pi * k), 2 / np.sqrt(np.pi * k)
+    e = np.zeros(counts.size)
+    lz = np.zeros(counts.size)
+    for held in folds:
+        fit = np.setdiff1d(np.arange(y.size), held, assume_unique=True)
+        for i, m in enumerate(counts):
+            bvs = BinwiseVarianceScaler(n_bins=int(m)).fit(y[fit], mu[fit], var[fit])
+            v = bvs.transform(var[held])
+            e[i] += ence(y[held], mu[held], v, eval_bins) / n_folds
+            lz[i] += np.log(zve(y[held], mu[held], v, eval_bins)) / n_folds
+    floor_e, floor_z = gaussian_floors(held_min // eval_bins)
     chosen = int(counts[-1])
     for i in range(counts.size):
         later_e = e[i + 1 :].min() if i + 1 < counts.size else np.inf
         later_z = lz[i + 1 :].min() if i + 1 < counts.size else np.inf
-        if e[i] - later_e <= tol * floor_e and lz[i] - later_z <= tol * floor_z:
+        if e[i] - later_e <= tol * floor_e and lz[i] - later_z <= tol * np.log(floor_z):
             chosen = int(counts[i])
             break
-    return BinSweep(counts=counts, ence=e, zve=z, chosen=chosen)
+    return BinSweep(counts=counts, ence=e, zve=np.exp(lz), chosen=chosen, n_folds=n_folds, eval_bins=eval_bins)
+
+
+def sweep_on_test(
+    corr: tuple[np.ndarray, np.ndarray, np.ndarray],
+    test: tuple[np.ndarray, np.ndarray, np.ndarray],
+    counts: np.ndarray,
+    eval_bins: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """ENCE and ZVE on `test` of BVS fitted on all of `corr`, per bin count: for display only."""
+    e, z = np.empty(len(counts)), np.empty(len(counts))
+    for i, m in enumerate(counts):
+        v = BinwiseVarianceScaler(n_bins=int(m)).fit(*corr).transform(test[2])
+        e[i] = ence(test[0], test[1], v, eval_bins)
+        z[i] = zve(test[0], test[1], v, eval_bins)
+    return e, z

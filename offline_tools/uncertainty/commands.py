@@ -35,7 +35,15 @@ def _cmd_uq(args: argparse.Namespace) -> int:
 
     pairs, outputs = _predictions(args.de, args.correction, args.test)
     (corr_ds, corr), (test_ds, test) = pairs
-    report, cals, sweeps = evaluate(corr, test, outputs, eval_bins=args.eval_bins, max_bins=args.max_bins)
+    report, cals, sweeps = evaluate(
+        corr,
+        test,
+        outputs,
+        eval_bins=args.eval_bins,
+        max_bins=args.max_bins,
+        corr_groups=corr_ds.query,
+        test_groups=test_ds.query,
+    )
     q = int(test_ds.query[0])
     rows = test_ds.query == q
     order = np.argsort(test_ds.X[rows, 4])
@@ -61,7 +69,12 @@ def _cmd_uq(args: argparse.Namespace) -> int:
 
 def add_commands(sub) -> None:
     """Register `uq`."""
-    u = sub.add_parser("uq", help="validate and correct the surrogate variance (ENCE, ZVE, BVS): seed Exp. 2.1")
+    u = sub.add_parser(
+        "uq",
+        help="validate and correct the surrogate variance (ENCE, ZVE, BVS): seed Exp. 2.1",
+        description="BVS bins are chosen by 5-fold cross-validation inside the correction set (run-ups kept whole); "
+        "everything is scored on the test set.",
+    )
     _uq_args(u)
     u.add_argument("--out", default="docs/uncertainty", help="directory for figures and uq_report.json")
     u.add_argument("--bvs-out", help="where to write the fitted calibrators (default <de>/bvs.json)")
@@ -73,7 +86,9 @@ def _uq_args(p) -> None:
     p.add_argument("--correction", default=str(DEFAULT_DATA / "correction_10k.npz"), help="correction set")
     p.add_argument("--test", default=str(DEFAULT_DATA / "test_10k.npz"), help="test set")
     p.add_argument("--eval-bins", type=int, default=40, help="validation bins (default 40)")
-    p.add_argument("--max-bins", type=int, default=40, help="largest BVS bin count swept (default 40)")
+    p.add_argument(
+        "--max-bins", type=int, default=40, help="largest BVS bin count swept by cross-validation (default 40)"
+    )
 
 
 def add_bench_args(b: argparse.ArgumentParser) -> None:
@@ -92,18 +107,36 @@ def run_bench(args: argparse.Namespace) -> int:
     if not args.test:  # `bench --test` is shared with the surrogate benchmark, default None there
         args.test = str(DEFAULT_DATA / "test_10k.npz")
     pairs, outputs = _predictions(args.de, args.correction, args.test)
-    (_, corr), (_, test) = pairs
-    report, _, _ = evaluate(corr, test, outputs, eval_bins=args.eval_bins, max_bins=args.max_bins)
-    flat: dict = {}
+    (corr_ds, corr), (test_ds, test) = pairs
+    report, _, _ = evaluate(
+        corr,
+        test,
+        outputs,
+        eval_bins=args.eval_bins,
+        max_bins=args.max_bins,
+        corr_groups=corr_ds.query,
+        test_groups=test_ds.query,
+    )
+    flat: dict = {"bin_choice": report["bin_choice"], "points_per_bin": report["points_per_bin"]}
     for name, r in report["outputs"].items():
         flat[f"ence_raw_{name}"] = r["ence"]["raw"]
         flat[f"ence_bvs_{name}"] = r["ence"]["bvs"]
         flat[f"zve_raw_{name}"] = r["zve"]["raw"]
         flat[f"zve_bvs_{name}"] = r["zve"]["bvs"]
+        flat[f"ence_isotonic_{name}"] = r["ence"]["isotonic"]
+        flat[f"zve_isotonic_{name}"] = r["zve"]["isotonic"]
         flat[f"bins_{name}"] = r["bins"]
         flat[f"rmse_{name}_um"] = r["rmse_um"]
+        flat[f"floor_resampled_ence_{name}"] = r["floor_resampled"]["ence_mean"]
+        flat[f"floor_resampled_zve_{name}"] = r["floor_resampled"]["zve_mean"]
+        flat[f"floor_runups_ence_{name}"] = r["floor_resampled_runups"]["ence_mean"]
+        flat[f"floor_runups_zve_{name}"] = r["floor_resampled_runups"]["zve_mean"]
+        flat[f"zvar_bins_outside_chi2_band_bvs_{name}"] = r["zvar_bins_outside_band"]["bvs"]["chi2"]
+        flat[f"zvar_bins_outside_shape_band_bvs_{name}"] = r["zvar_bins_outside_band"]["bvs"]["data_shape"]
     flat["bvs_lowers_both_for_all_outputs"] = all(
         r["ence"]["bvs"] < r["ence"]["raw"] and r["zve"]["bvs"] < r["zve"]["raw"] for r in report["outputs"].values()
     )
+    flat["floor_gaussian_ence"] = report["floor_gaussian"]["ence"]
+    flat["floor_gaussian_zve"] = report["floor_gaussian"]["zve"]
     emit_json(flat)
     return 0

@@ -2,8 +2,13 @@
 
 Given predictions on the correction set and the test set, per output:
 - error moments per variance bin (seed Table 5.1), raw;
-- the BVS bin count chosen by sweeping 1..max_bins (Figs. 5.4-5.5), the fitted factors
-  (Table 5.2), ENCE and ZVE raw vs BVS vs the comparators S_NLL, S_UCE, isotonic (Fig. 5.6);
+- the BVS bin count chosen by sweeping 1..max_bins with cross-validation inside the
+  correction set (Figs. 5.4-5.5; the test set never takes part in the choice), the fitted
+  factors (Table 5.2), ENCE and ZVE on the test set raw vs BVS vs the comparators S_NLL,
+  S_UCE, isotonic (Fig. 5.6);
+- the floors a perfectly calibrated model would score: Gaussian (exact) and with the test
+  errors' own standardised shape (resampled), and the number of bins whose Var(z) lies
+  outside the 95 % chi-square band (and outside the band of the data's error shape);
 - reliability and Z-variance plots raw vs corrected (Figs. 5.7-5.8);
 - one test run-up across speed with 95 % bands from raw and corrected variances (Fig. 5.9).
 The fitted calibrators are written as `bvs.json` (the export bundle's input).
@@ -13,14 +18,15 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from edge_runtime.variance_scaling import BinwiseVarianceScaler
 
-from .calibrators import GlobalScaler, IsotonicScaler, choose_bin_count
-from .metrics import ence, error_moments, zve
+from .calibrators import GlobalScaler, IsotonicScaler, choose_bin_count, sweep_on_test
+from .metrics import bin_stats, ence, error_moments, gaussian_floors, resampled_floors, zvar_band, zve
 from .plots import reliability_and_zvar
 
 __all__ = ["evaluate", "write_figures", "save_calibrators", "load_calibrators"]
@@ -39,14 +45,43 @@ def evaluate(
     outputs: list[str],
     eval_bins: int = 40,
     max_bins: int = 40,
+    corr_groups: np.ndarray | None = None,
+    test_groups: np.ndarray | None = None,
+    rng: np.random.Generator | None = None,
+    n_folds: int = 5,
+    floor_draws: int = 200,
 ) -> tuple[dict, list[BinwiseVarianceScaler], dict]:
-    """corr/test = (y (n, P), mean (n, P), var (n, P)). Returns (report, calibrators, sweeps)."""
-    report: dict = {"eval_bins": eval_bins, "outputs": {}}
+    """corr/test = (y (n, P), mean (n, P), var (n, P)). Returns (report, calibrators, sweeps).
+
+    corr_groups: (n_corr,) run-up id of each correction row, so that cross-validation keeps a
+    run-up in one fold. test_groups: (n_test,) run-up ids of the test rows; when given, the
+    floors are also resampled by whole run-ups (`floor_resampled_runups`). rng: draws the
+    folds and the resampled floors (default seed 0).
+    """
+    rng = np.random.default_rng(0) if rng is None else rng
+    n_test = test[0].shape[0]
+    k = n_test // eval_bins
+    g_ence, g_zve = gaussian_floors(k)
+    band = zvar_band(k)
+    report: dict = {
+        "eval_bins": eval_bins,
+        "points_per_bin": k,
+        "bin_choice": f"{n_folds}-fold cross-validation inside the correction set (run-ups kept whole)"
+        if corr_groups is not None
+        else f"{n_folds}-fold cross-validation inside the correction set",
+        "floor_gaussian": {"ence": g_ence, "zve": g_zve},
+        "zvar_band_chi2": list(band),
+        "outputs": {},
+    }
     cals, sweeps = [], {}
     for j, name in enumerate(outputs):
         c = (corr[0][:, j], corr[1][:, j], _positive(corr[2][:, j]))
         t = (test[0][:, j], test[1][:, j], _positive(test[2][:, j]))
-        sweep = choose_bin_count(c, t, max_bins=max_bins, eval_bins=eval_bins)
+        sweep = choose_bin_count(
+            c, max_bins=max_bins, points_per_eval_bin=k, n_folds=n_folds, groups=corr_groups, rng=rng
+        )
+        te, tz = sweep_on_test(c, t, sweep.counts, eval_bins)
+        sweep = replace(sweep, test_ence=te, test_zve=tz)
         bvs = BinwiseVarianceScaler(n_bins=sweep.chosen, output=name).fit(*c)
         variants = {
             "raw": t[2],
@@ -55,14 +90,32 @@ def evaluate(
             "s_uce": GlobalScaler("uce", n_bins=eval_bins).fit(*c).transform(t[2]),
             "isotonic": IsotonicScaler().fit(*c).transform(t[2]),
         }
+        floor = resampled_floors(t[0], t[1], variants["bvs"], eval_bins, rng, n_draws=floor_draws)
+        floor_runups = (
+            None
+            if test_groups is None
+            else resampled_floors(t[0], t[1], variants["bvs"], eval_bins, rng, n_draws=floor_draws, groups=test_groups)
+        )
+        outside = {}
+        for key in ("raw", "bvs"):
+            vz = bin_stats(t[0], t[1], variants[key], eval_bins).var_z
+            outside[key] = {
+                "chi2": int(np.sum((vz < band[0]) | (vz > band[1]))),
+                "data_shape": int(np.sum((vz < floor["zvar_band"][0]) | (vz > floor["zvar_band"][1]))),
+            }
         report["outputs"][name] = {
             "rmse_um": float(np.sqrt(np.mean((t[0] - t[1]) ** 2))),
             "moments_raw": error_moments(*t, eval_bins),
             "bins": sweep.chosen,
             "bvs_factors": bvs.factors.tolist(),
             "bvs_bin_max_var_um2": bvs.bin_max_var.tolist(),
-            "ence": {k: ence(t[0], t[1], v, eval_bins) for k, v in variants.items()},
-            "zve": {k: zve(t[0], t[1], v, eval_bins) for k, v in variants.items()},
+            "ence": {k_: ence(t[0], t[1], v, eval_bins) for k_, v in variants.items()},
+            "zve": {k_: zve(t[0], t[1], v, eval_bins) for k_, v in variants.items()},
+            "floor_resampled": floor,
+            "floor_resampled_runups": floor_runups,
+            "zvar_bins_outside_band": outside,
+            "sweep_cv": {"ence": sweep.ence.tolist(), "zve": sweep.zve.tolist(), "eval_bins": sweep.eval_bins},
+            "sweep_test_display_only": {"ence": te.tolist(), "zve": tz.tolist()},
         }
         cals.append(bvs)
         sweeps[name] = sweep
@@ -103,14 +156,19 @@ def write_figures(out: Path, corr, test, report, cals, sweeps, outputs, runup=No
     for j, name in enumerate(outputs):
         sw = sweeps[name]
         ax = axes[0, j]
-        ax.plot(sw.counts, sw.ence, "o-", ms=3, label="ENCE")
+        ax.plot(sw.counts, sw.ence, "o-", ms=3, label=f"ENCE, {sw.n_folds}-fold CV on correction set")
         ax2 = ax.twinx()
-        ax2.plot(sw.counts, sw.zve, "s-", ms=3, color="C1", label="ZVE")
+        ax2.plot(sw.counts, sw.zve, "s-", ms=3, color="C1", label="ZVE, CV (chooses)")
+        if sw.test_ence is not None:
+            ax.plot(sw.counts, sw.test_ence, ":", color="C0", label="ENCE on test (display only)")
+            ax2.plot(sw.counts, sw.test_zve, ":", color="C1", label="ZVE on test (display only)")
         ax.axvline(sw.chosen, color="k", ls="--", lw=1)
-        ax.set_xlabel("BVS bins (fitted on the correction set)")
-        ax.set_ylabel("ENCE on test")
-        ax2.set_ylabel("ZVE on test")
-        ax.set_title(f"{name}: chosen {sw.chosen} bins")
+        ax.set_xlabel("BVS bins")
+        ax.set_ylabel("ENCE")
+        ax2.set_ylabel("ZVE")
+        ax.legend(loc="upper left", fontsize=7)
+        ax2.legend(loc="upper right", fontsize=7)
+        ax.set_title(f"{name}: chosen {sw.chosen} bins (by CV)")
     fig.tight_layout()
     paths.append(out / "bin_sweep.png")
     fig.savefig(paths[-1], dpi=110)
@@ -137,7 +195,10 @@ def write_figures(out: Path, corr, test, report, cals, sweeps, outputs, runup=No
     fig, axes = plt.subplots(len(outputs), 2, figsize=(12, 4 * len(outputs)), squeeze=False)
     for j, name in enumerate(outputs):
         t = (test[0][:, j], test[1][:, j], _positive(test[2][:, j]))
-        reliability_and_zvar(axes[j], t[0], t[1], {"raw": t[2], "BVS": cals[j].transform(t[2])}, eb)
+        shape_band = report["outputs"][name]["floor_resampled"]["zvar_band"]
+        reliability_and_zvar(
+            axes[j], t[0], t[1], {"raw": t[2], "BVS": cals[j].transform(t[2])}, eb, shape_band=shape_band
+        )
         axes[j, 0].set_title(f"{name}: reliability")
         axes[j, 1].set_title(f"{name}: Z-score variance")
     fig.tight_layout()

@@ -9,9 +9,13 @@ from .metrics import bin_stats, zvar_band
 __all__ = ["reliability_and_zvar"]
 
 
-def reliability_and_zvar(axes, y_true, y_pred, variants: dict[str, np.ndarray], n_bins: int, unit: str = "um"):
+def reliability_and_zvar(
+    axes, y_true, y_pred, variants: dict[str, np.ndarray], n_bins: int, unit: str = "um", shape_band=None
+):
     """Draw on two axes: RMSE vs RMV per bin with the identity line, and Var(z) per bin with
-    its 95 % chi-square band, one series per entry of `variants` (label -> predicted variance).
+    its 95 % chi-square band (Gaussian errors), one series per entry of `variants` (label ->
+    predicted variance). `shape_band` (lo, hi), if given, is drawn as dashed lines: the 95 %
+    band of a calibrated model with the data's own error shape (`metrics.resampled_floors`).
     """
     ax_rel, ax_z = axes
     k = len(np.ravel(y_true)) // n_bins
@@ -27,7 +31,10 @@ def reliability_and_zvar(axes, y_true, y_pred, variants: dict[str, np.ndarray], 
     ax_rel.set_ylabel(f"RMSE per bin [{unit}]")
     ax_rel.legend()
     ax_z.axhline(1.0, color="k", lw=1)
-    ax_z.axhspan(lo_band, hi_band, color="0.85", label=f"95 % band, {k} pts/bin")
+    ax_z.axhspan(lo_band, hi_band, color="0.85", label=f"95 % chi-square band, {k} pts/bin")
+    if shape_band is not None:
+        for i, v in enumerate(shape_band):
+            ax_z.axhline(v, color="0.4", ls="--", lw=1, label="95 % band, data's error shape" if i == 0 else None)
     ax_z.set_yscale("log")
     ax_z.set_xlabel("bin (ascending predicted variance)")
     ax_z.set_ylabel("Var(z)")

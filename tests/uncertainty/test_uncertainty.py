@@ -118,17 +118,17 @@ def test_isotonic_and_bin_sweep_improve_a_miscalibrated_model():
     raw = ence(*test, 40)
     iso = IsotonicScaler().fit(*corr)
     assert ence(test[0], test[1], iso.transform(test[2]), 40) < 0.5 * raw
-    sweep = choose_bin_count(corr, test, max_bins=20, eval_bins=40)
+    sweep = choose_bin_count(corr, max_bins=20)  # cross-validated inside corr only
     assert sweep.chosen > 3  # variance-dependent miscalibration needs several bins
-    i = sweep.chosen - 1
-    assert sweep.ence[i] < 0.5 * raw
+    bvs = BinwiseVarianceScaler(n_bins=sweep.chosen).fit(*corr)
+    assert ence(test[0], test[1], bvs.transform(test[2]), 40) < 0.5 * raw
 
     # a constant miscalibration is fixed by one bin
     def const(n):
         var = rng.uniform(0.2, 5.0, n)
         return rng.normal(size=n) * np.sqrt(0.3 * var), np.zeros(n), var
 
-    assert choose_bin_count(const(10_000), const(10_000), max_bins=10).chosen <= 2
+    assert choose_bin_count(const(10_000), max_bins=10).chosen <= 2
 
 
 def test_bvs_factors_equal_netcal_variance_scaling_per_bin():
