@@ -25,7 +25,7 @@ import numpy as np
 
 from edge_runtime.variance_scaling import BinwiseVarianceScaler
 
-from .metrics import check_predictions, ence, equal_count_bins, gaussian_floors, zve
+from .metrics import check_predictions, ence, equal_count_bins, zve
 
 __all__ = ["GlobalScaler", "IsotonicScaler", "BinSweep", "choose_bin_count", "sweep_on_test", "weighted_median"]
 
@@ -88,6 +88,8 @@ class IsotonicScaler:
 class BinSweep:
     """Cross-validated ENCE and ZVE for each BVS bin count (counts[i] -> ence[i], zve[i]).
 
+    ence_se / zve_se: standard errors over the folds of the mean ENCE and of the mean ln ZVE.
+
     ence: mean over folds; zve: exp of the mean ln ZVE over folds; both on held-out folds of
     the correction set, `eval_bins` validation bins per fold. `test_ence`/`test_zve`, when
     set, are the same curves on the test set, for display only (never used to choose).
@@ -99,6 +101,8 @@ class BinSweep:
     chosen: int
     n_folds: int
     eval_bins: int
+    ence_se: np.ndarray | None = None
+    zve_se: np.ndarray | None = None
     test_ence: np.ndarray | None = None
     test_zve: np.ndarray | None = None
 
@@ -124,7 +128,7 @@ def choose_bin_count(
     points_per_eval_bin: int = 250,
     n_folds: int = 5,
     groups: np.ndarray | None = None,
-    tol: float = 0.5,
+    tol: float = 1.0,
     rng: np.random.Generator | None = None,
 ) -> BinSweep:
     """Choose the BVS bin count by K-fold cross-validation on the correction set `corr` = (y, mu, var).
@@ -132,10 +136,11 @@ def choose_bin_count(
     For each count m = 1..max_bins, BVS is fitted on K-1 folds and ENCE and ln ZVE are taken
     on the held-out fold with validation bins of `points_per_eval_bin` points, then averaged
     over the folds. `groups` (e.g. the run-up id of each row) keeps correlated rows in one
-    fold. The chosen count is the smallest m for which no larger count lowers that ENCE by more
-    than `tol` times its Gaussian finite-sample floor, nor ln ZVE by more than `tol` times
-    ln of its floor (:func:`gaussian_floors`, k points per bin): smaller gains are sampling
-    noise. `rng` (default seed 0) draws the folds.
+    fold. The chosen count follows the one-standard-error rule (Breiman et al. 1984; Hastie,
+    Tibshirani and Friedman 2009, sec. 7.10): the smallest m whose CV ENCE is within `tol`
+    standard errors (over folds) of the best CV ENCE and whose CV ln ZVE is within `tol`
+    standard errors of the best ln ZVE (if no m meets both: the best-ENCE count). Smaller
+    gains are sampling noise. `rng` (default seed 0) draws the folds.
     """
     y, mu, var = check_predictions(*corr)
     rng = np.random.default_rng(0) if rng is None else rng
@@ -145,24 +150,34 @@ def choose_bin_count(
     if y.size - max(f.size for f in folds) < max_bins or held_min < 2:
         raise ValueError(f"{y.size} correction points are too few for {n_folds} folds and {max_bins} bins")
     counts = np.arange(1, max_bins + 1)
-    e = np.zeros(counts.size)
-    lz = np.zeros(counts.size)
-    for held in folds:
+    e_f = np.empty((n_folds, counts.size))  # per fold: ENCE and ln ZVE on the held-out rows
+    lz_f = np.empty((n_folds, counts.size))
+    for f, held in enumerate(folds):
         fit = np.setdiff1d(np.arange(y.size), held, assume_unique=True)
         for i, m in enumerate(counts):
             bvs = BinwiseVarianceScaler(n_bins=int(m)).fit(y[fit], mu[fit], var[fit])
             v = bvs.transform(var[held])
-            e[i] += ence(y[held], mu[held], v, eval_bins) / n_folds
-            lz[i] += np.log(zve(y[held], mu[held], v, eval_bins)) / n_folds
-    floor_e, floor_z = gaussian_floors(held_min // eval_bins)
-    chosen = int(counts[-1])
-    for i in range(counts.size):
-        later_e = e[i + 1 :].min() if i + 1 < counts.size else np.inf
-        later_z = lz[i + 1 :].min() if i + 1 < counts.size else np.inf
-        if e[i] - later_e <= tol * floor_e and lz[i] - later_z <= tol * np.log(floor_z):
-            chosen = int(counts[i])
-            break
-    return BinSweep(counts=counts, ence=e, zve=np.exp(lz), chosen=chosen, n_folds=n_folds, eval_bins=eval_bins)
+            e_f[f, i] = ence(y[held], mu[held], v, eval_bins)
+            lz_f[f, i] = np.log(zve(y[held], mu[held], v, eval_bins))
+    e, lz = e_f.mean(axis=0), lz_f.mean(axis=0)
+    # One-standard-error rule: the standard error of a fold mean measures the scatter that
+    # correlated rows (a run-up's errors move together) really give, which the i.i.d. floors
+    # of `metrics.gaussian_floors` understate several times.
+    se_e = e_f.std(axis=0, ddof=1) / np.sqrt(n_folds)
+    se_z = lz_f.std(axis=0, ddof=1) / np.sqrt(n_folds)
+    be, bz = int(np.argmin(e)), int(np.argmin(lz))
+    ok = (e <= e[be] + tol * se_e[be]) & (lz <= lz[bz] + tol * se_z[bz])
+    chosen = int(counts[np.argmax(ok)]) if ok.any() else int(counts[be])
+    return BinSweep(
+        counts=counts,
+        ence=e,
+        zve=np.exp(lz),
+        chosen=chosen,
+        n_folds=n_folds,
+        eval_bins=eval_bins,
+        ence_se=se_e,
+        zve_se=se_z,
+    )
 
 
 def sweep_on_test(

@@ -59,6 +59,7 @@ def evaluate(
     folds and the resampled floors (default seed 0).
     """
     rng = np.random.default_rng(0) if rng is None else rng
+    fold_seed = int(rng.integers(2**63))  # the same folds for every output, whatever the floors draw
     n_test = test[0].shape[0]
     k = n_test // eval_bins
     g_ence, g_zve = gaussian_floors(k)
@@ -66,9 +67,9 @@ def evaluate(
     report: dict = {
         "eval_bins": eval_bins,
         "points_per_bin": k,
-        "bin_choice": f"{n_folds}-fold cross-validation inside the correction set (run-ups kept whole)"
-        if corr_groups is not None
-        else f"{n_folds}-fold cross-validation inside the correction set",
+        "bin_choice": f"{n_folds}-fold cross-validation inside the correction set"
+        + (" (run-ups kept whole)" if corr_groups is not None else "")
+        + ", one-standard-error rule",
         "floor_gaussian": {"ence": g_ence, "zve": g_zve},
         "zvar_band_chi2": list(band),
         "outputs": {},
@@ -78,7 +79,12 @@ def evaluate(
         c = (corr[0][:, j], corr[1][:, j], _positive(corr[2][:, j]))
         t = (test[0][:, j], test[1][:, j], _positive(test[2][:, j]))
         sweep = choose_bin_count(
-            c, max_bins=max_bins, points_per_eval_bin=k, n_folds=n_folds, groups=corr_groups, rng=rng
+            c,
+            max_bins=max_bins,
+            points_per_eval_bin=k,
+            n_folds=n_folds,
+            groups=corr_groups,
+            rng=np.random.default_rng(fold_seed),
         )
         te, tz = sweep_on_test(c, t, sweep.counts, eval_bins)
         sweep = replace(sweep, test_ence=te, test_zve=tz)
@@ -114,7 +120,14 @@ def evaluate(
             "floor_resampled": floor,
             "floor_resampled_runups": floor_runups,
             "zvar_bins_outside_band": outside,
-            "sweep_cv": {"ence": sweep.ence.tolist(), "zve": sweep.zve.tolist(), "eval_bins": sweep.eval_bins},
+            "sweep_cv": {
+                "rule": "one standard error over folds",
+                "ence": sweep.ence.tolist(),
+                "ence_se": sweep.ence_se.tolist(),
+                "zve": sweep.zve.tolist(),
+                "ln_zve_se": sweep.zve_se.tolist(),
+                "eval_bins": sweep.eval_bins,
+            },
             "sweep_test_display_only": {"ence": te.tolist(), "zve": tz.tolist()},
         }
         cals.append(bvs)

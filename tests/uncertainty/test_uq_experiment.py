@@ -22,7 +22,11 @@ def test_evaluate_writes_calibrators_and_figures(tmp_path):
     for name in ("q1", "q2"):
         r = report["outputs"][name]
         assert r["ence"]["bvs"] < r["ence"]["raw"] and r["zve"]["bvs"] < r["zve"]["raw"]
-    assert report["outputs"]["q1"]["bins"] > report["outputs"]["q2"]["bins"]
+    # the variance-dependent miscalibration needs several bins (the 1-SE rule may still give
+    # the constant one a few, by chance: then BVS must stay as good as one global factor)
+    assert report["outputs"]["q1"]["bins"] >= 3
+    r2 = report["outputs"]["q2"]
+    assert r2["ence"]["bvs"] <= r2["ence"]["s_nll"] + report["floor_gaussian"]["ence"]
     path = save_calibrators(tmp_path / "bvs.json", cals, {"surrogate": "synthetic"})
     back = load_calibrators(path)
     np.testing.assert_array_equal(back[0].factors, cals[0].factors)
