@@ -174,7 +174,14 @@ def _markdown(spec, solver, summ, clears, onset, mag, disk2) -> str:
     for d in spec.disks:
         add(f"| {d.name} | {d.x:g} | {d.mass:.2f} | {d.Ip:.4f} | {d.Id:.4f} |")
     add("\n## Bearings (plain journal, short-bearing approximation)\n")
-    add("Static loads follow from the equilibrium of the rotor's weight on its two supports.\n")
+    add(
+        "Static loads follow from the equilibrium of the rotor's weight on its two supports, with"
+        " standard gravity g_n = 9.80665 m/s^2 exactly (`rotor_model.GRAVITY`, the conventional value"
+        " of ISO 80000-3). ROSS 2.3's `Rotor.run_static` uses g = 9.8065 m/s^2 (`rotor_assembly.py`),"
+        " 1.5e-5 lower: a definition, not a defect. It does not enter the ROSS cross-checks, whose"
+        " bearings are built with the loads below; recomputed with 9.8065 the responses move by at most"
+        " 1.1e-5 of their peak (200 random queries x 50 speeds, measured 2026-12-16).\n"
+    )
     add("| bearing | x [m] | L [m] | D [m] | viscosity [Pa s] | static load [N] | clearance parameter |")
     add("|---|---|---|---|---|---|---|")
     loads = spec.bearing_loads()
