@@ -220,9 +220,9 @@ class ImbalanceSolver:
                 K[i, i] += self._k_ref[b]
 
         # Symmetric diagonal scaling of the DOF, S = |diag K'|^-1/2, before the eigen-
-        # decomposition: translations (~1e9 N/m) and rotations (~1e4 N m/rad) then carry equal
-        # weight, which makes the modal reconstruction ~10x more accurate (measured on both
-        # model files against a dense solve). Z0^-1 = S (S Z0 S)^-1 S.
+        # decomposition: translations (diagonal 3e10-1e11 N/m on the compressor) and rotations
+        # (4e7-2e8 N m/rad) then carry equal weight, which made the result 3x (compressor) and
+        # 6x (rig) more accurate against a dense solve (docs/simulator.md). Z0^-1 = S (S Z0 S)^-1 S.
         S = 1.0 / np.sqrt(np.abs(np.diag(K)))
         Ks = S[:, None] * K * S[None, :]
         Ms = S[:, None] * (M - 1j * G) * S[None, :]  # synchronous mass Mc = M - i G, scaled
