@@ -3,12 +3,13 @@
     Received -> (status / decode error: counted) -> spectrum (block) or summary -> checks
              -> measurement z -> filter (update, predict-only or untouched) -> estimate record
 
-A frame is **not diagnosed** (its record says so, the filter is untouched) when it is clipped,
-its node's last status is FAULT, its speed is below the minimum, its 1X could not be found or
-is ambiguous, or it lacks the channels/phase the bundle's outputs need. It is **predict-only**
-(the covariance grows, the mean stays) when its speed or 1X lies outside the surrogate's
-training domain, or when finishing the update would overrun the time budget (the update's
-cost is predicted from a running mean of past updates). One filter per node.
+A frame is **not diagnosed** (its record says so, the filter is untouched) when a channel the
+bundle's outputs use is clipped or reports a sensor fault, its node's last status is FAULT,
+its speed is below the minimum, its 1X could not be found or is ambiguous, or it lacks the
+channels/phase the bundle's outputs need. It is **predict-only** (the covariance grows, the
+mean stays) when its speed or 1X lies outside the surrogate's training domain, or when
+finishing the update would overrun the time budget (the update's cost is predicted from a
+running mean of past updates). One filter per node.
 
 Until a node's filter has accepted ``settle_frames`` updates in a row its records carry the
 flag ``acquiring`` and the alarm is held: from the broad prior, one frame of two amplitudes
@@ -29,7 +30,14 @@ from firmware_protocol import AccelBlock, DecodeError, Status, Summary1X
 from .bundle import Bundle
 from .ekf import FilterState
 from .estimate import AlarmState, alarm_config, alarm_step, exceed_probability, parameter_summary
-from .protocol import NodeHealth, Received, SeqTracker, is_clipped, summary_displacement_um
+from .protocol import (
+    NodeHealth,
+    Received,
+    SeqTracker,
+    clipped_channels,
+    faulty_channels,
+    summary_displacement_um,
+)
 from .spectrum import OneX, one_x
 from .surrogate import SurrogateModel
 from .tracker import filter_config, prior, track
@@ -67,6 +75,7 @@ class Counters:
     diagnosed: int = 0
     predict_only: int = 0
     status_frames: int = 0
+    other_frames: int = 0
     outliers: int = 0
     over_budget: int = 0
     dropped: int = 0
@@ -135,6 +144,9 @@ class Pipeline:
             c.status_frames += 1
             self.health.update(rec.node, item)
             return None
+        if not isinstance(item, AccelBlock | Summary1X):  # device info, or a type this runtime does not use
+            c.other_frames += 1
+            return None
         c.frames += 1
         flags: list[str] = []
         onex: OneX | None = None
@@ -156,8 +168,11 @@ class Pipeline:
                 z = self.model.measurement(onex)
             except ValueError:
                 flags.append("missing_channel_or_phase")
-        if is_clipped(item):
+        used = slice(0, self.model.channels_needed)
+        if clipped_channels(item)[used].any():
             flags.append("clipped")
+        if faulty_channels(item)[used].any():
+            flags.append("channel_fault")
         if self.health.is_fault(rec.node):
             flags.append("node_fault")
         state, alarm, streak = self._filter(rec.node)
@@ -206,8 +221,8 @@ class Pipeline:
         one_x_list = []
         if onex is not None:
             for ch, d in enumerate(onex.displacement_um):
-                one_x_list.append({"channel": ch, "amplitude_um": float(abs(d)),
-                                   "phase_deg": float(np.degrees(np.angle(d))) if onex.phase_referenced else None})
+                lag = float(np.degrees(np.mod(-np.angle(d), 2 * np.pi))) if onex.phase_referenced else None
+                one_x_list.append({"channel": ch, "amplitude_um": float(abs(d)), "phase_lag_deg": lag})
         return {
             "type": "estimate",
             "node": rec.node,
@@ -244,6 +259,8 @@ class Pipeline:
             "skipped": dict(c.skipped),
             "outliers": c.outliers,
             "status_frames": c.status_frames,
+            "other_frames": c.other_frames,
+            "reboots": self.seq.reboots,
             "decode_errors": dict(c.decode_errors),
             "lost": self.seq.lost,
             "out_of_order": self.seq.out_of_order,

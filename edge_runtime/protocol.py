@@ -1,14 +1,15 @@
-"""Everything the runtime knows about the sensor protocol, in one place.
+"""Everything the runtime knows about the sensor protocol (versions 1 and 2), in one place.
 
 The rest of edge_runtime sees received frames only through this module: the 1X phase
-convention, conversion of a node's 1X (acceleration) to displacement, the checks that say a
-frame must not be diagnosed (clipped, node in FAULT), and sequence-gap counting. When the
-protocol gains versions (boot id, per-channel measured quantity and group delay), this is
-the module that changes.
+convention, conversion of a channel's 1X (acceleration, velocity or displacement) to
+displacement with its group delay removed, the per-channel clipping and fault checks, node
+health, and sequence counting across node reboots. The protocol's own receiver helpers
+(``firmware_protocol.receiver``) do the conversions; this module applies them.
 
-Phase convention (protocol version 1): a channel's complex 1X ``X = A exp(j phi)`` means the
-signal ``A cos(theta(t) + phi)``, theta the rotor angle, 0 at each keyphasor edge. A summary's
-``phase_rad`` is this ``phi``.
+Phasor convention inside edge_runtime: a complex 1X ``D = A exp(-j phi)`` means the signal
+``A cos(theta - phi)``, theta the rotor angle (0 at each keyphasor edge), phi the protocol's
+canonical **lag** (PROTOCOL.md 3.5), so ``x = Re(D exp(j theta))``. Speeds are magnitudes (the
+direction of rotation is not used by the filter).
 """
 
 from __future__ import annotations
@@ -18,15 +19,26 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from firmware_protocol import AccelBlock, DecodeError, Flag, Health, Status, Summary1X
+from firmware_protocol import (
+    AccelBlock,
+    DecodeError,
+    DeviceInfo,
+    Health,
+    Status,
+    Summary1X,
+    canonical_phase_lag,
+    one_x_to_displacement,
+    summary_displacement,
+)
 
 __all__ = [
     "Received",
-    "is_clipped",
-    "acceleration",
+    "channel_values",
     "edge_times_s",
-    "accel_to_displacement_um",
+    "block_one_x_to_displacement_um",
     "summary_displacement_um",
+    "clipped_channels",
+    "faulty_channels",
     "SeqTracker",
     "NodeHealth",
 ]
@@ -37,18 +49,13 @@ class Received:
     """One item off a link: a frame or a decode error, the node it came from, host time."""
 
     node: int
-    item: AccelBlock | Summary1X | Status | DecodeError
+    item: AccelBlock | Summary1X | Status | DeviceInfo | DecodeError
     t_rx: float = field(default_factory=time.monotonic)
     """time.monotonic() when it was received, s."""
 
 
-def is_clipped(frame: AccelBlock | Summary1X) -> bool:
-    """True when the node saw a saturated ADC sample in the analysed block."""
-    return bool(frame.flags & Flag.CLIPPED)
-
-
-def acceleration(block: AccelBlock) -> np.ndarray:
-    """(samples_per_channel, channels) float64 acceleration, m/s^2."""
+def channel_values(block: AccelBlock) -> np.ndarray:
+    """(samples_per_channel, channels) float64 in each channel's SI unit (m/s^2, m/s or m)."""
     return block.samples.astype(np.float64) * block.scale.astype(np.float64)
 
 
@@ -59,52 +66,79 @@ def edge_times_s(block: AccelBlock) -> np.ndarray | None:
     return block.keyphasor_ns.astype(np.float64) * 1e-9
 
 
-def accel_to_displacement_um(x_acc: np.ndarray, speed_rad_s: float) -> np.ndarray:
-    """Complex 1X acceleration (C,) m/s^2 -> complex 1X displacement (C,) micrometres 0-peak.
+def _phasor_um(amp_m: np.ndarray, lag: np.ndarray | None) -> np.ndarray:
+    return amp_m * 1e6 * (1.0 if lag is None else np.exp(-1j * lag))
 
-    A harmonic x exp(j omega t) has acceleration -omega^2 x exp(j omega t): divide by -omega^2.
+
+def block_one_x_to_displacement_um(block: AccelBlock, x: np.ndarray, speed_rad_s: float,
+                                   referenced: bool) -> np.ndarray:
+    """Complex 1X displacement (C,) micrometres 0-peak from a block's complex 1X ``x`` (C,).
+
+    ``x`` is in each channel's SI unit, with ``Re(x exp(j theta))`` the channel's 1X; when
+    ``referenced`` its angle is relative to the keyphasor, the channels' group delays are
+    removed and the result carries the canonical lag; otherwise only the amplitude is meaningful
+    (phase 0).
     """
-    if not speed_rad_s > 0:
-        raise ValueError(f"speed_rad_s={speed_rad_s} must be > 0 to convert acceleration to displacement")
-    return np.asarray(x_acc, dtype=np.complex128) / (-(speed_rad_s**2)) * 1e6
+    amp = np.abs(x)
+    lag = None
+    if referenced:
+        lag = canonical_phase_lag(np.mod(-np.angle(x), 2 * np.pi), speed_rad_s, block.group_delay_s)
+    amp_m, lag_d = one_x_to_displacement(amp, np.zeros_like(amp) if lag is None else lag, block.quantity,
+                                         speed_rad_s)
+    return _phasor_um(amp_m, None if lag is None else lag_d)
 
 
 def summary_displacement_um(s: Summary1X) -> tuple[np.ndarray, bool]:
-    """(complex displacement (C,) micrometres 0-peak, has_phase) of a version-1 summary.
+    """(complex displacement (C,) micrometres 0-peak, has_phase) of a summary (delay removed).
 
-    Version-1 summaries carry acceleration amplitude (m/s^2) and, with a keyphasor, phase.
-    Without a phase the vector is real (phase 0) and ``has_phase`` is False.
+    Without a keyphasor the vector is real (phase 0) and ``has_phase`` is False. ValueError
+    when the summary has no speed.
     """
-    if s.speed_rad_s is None or not s.speed_rad_s > 0:
-        raise ValueError("summary has no positive speed: its 1X cannot be converted to displacement")
-    phase = s.phase_rad if s.phase_rad is not None else np.zeros(s.channels)
-    x_acc = s.amplitude.astype(np.float64) * np.exp(1j * phase)
-    return accel_to_displacement_um(x_acc, float(s.speed_rad_s)), s.phase_rad is not None
+    amp_m, lag = summary_displacement(s)
+    return _phasor_um(amp_m, lag), lag is not None
+
+
+def clipped_channels(frame: AccelBlock | Summary1X) -> np.ndarray:
+    """(channels,) bool: the channel saturated (a version-1 CLIPPED flag marks every channel)."""
+    return np.asarray(frame.clipped, dtype=bool)
+
+
+def faulty_channels(frame: AccelBlock | Summary1X) -> np.ndarray:
+    """(channels,) bool: the node reports a sensor fault on the channel (version 2)."""
+    return np.asarray(frame.sensor_fault) != 0
 
 
 class SeqTracker:
     """Counts frames lost between consecutive ``seq`` values of one (node, frame type).
 
-    A gap of g means g - 1 frames never arrived. A repeated or older seq (duplicate, reorder,
-    or a node restart) counts as ``out_of_order`` and restarts the count from it. Wraps at 2**32.
+    A gap of g means g - 1 frames never arrived. A new non-zero ``boot_id`` (version 2) is a node
+    restart: its seq starts afresh, counted in ``reboots``, not as a loss. A repeated or older
+    seq (duplicate, reorder, or a version-1 node's restart) counts as ``out_of_order`` and
+    restarts the count from it. Wraps at 2**32.
     """
 
     _MOD = 1 << 32
     _MAX_GAP = 1 << 20  # a jump larger than this is a restart, not 1e6 lost frames
 
     def __init__(self) -> None:
-        self._last: dict[tuple[int, type], int] = {}
+        self._last: dict[tuple[int, type], tuple[int, int]] = {}
         self.lost = 0
         self.out_of_order = 0
+        self.reboots = 0
 
-    def update(self, node: int, frame: AccelBlock | Summary1X | Status) -> int:
+    def update(self, node: int, frame) -> int:
         """Record ``frame``; return how many frames of its kind were lost just before it."""
         key = (node, type(frame))
+        boot = getattr(frame, "boot_id", 0)
         last = self._last.get(key)
-        self._last[key] = frame.seq
+        self._last[key] = (boot, frame.seq)
         if last is None:
             return 0
-        gap = (frame.seq - last) % self._MOD
+        last_boot, last_seq = last
+        if boot and last_boot and boot != last_boot:
+            self.reboots += 1
+            return 0
+        gap = (frame.seq - last_seq) % self._MOD
         if gap == 0 or gap > self._MAX_GAP:
             self.out_of_order += 1
             return 0

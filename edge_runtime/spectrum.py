@@ -19,7 +19,9 @@ Two methods, chosen by what the block carries:
   peak at half the found frequency: if one carries at least half the amplitude, the found peak
   may be 2X (a speed sensor counting two pulses per revolution), and the result is flagged.
 
-Acceleration is turned into displacement by dividing by -omega^2 (protocol.accel_to_displacement_um).
+Each channel's 1X is in its own quantity (acceleration, velocity or displacement, protocol
+version 2); protocol.block_one_x_to_displacement_um turns it into displacement with the
+channel's group delay removed (acceleration: divided by -omega^2).
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ import numpy as np
 
 from firmware_protocol import AccelBlock
 
-from .protocol import accel_to_displacement_um, acceleration, edge_times_s
+from .protocol import block_one_x_to_displacement_um, channel_values, edge_times_s
 
 __all__ = ["OneX", "one_x", "synchronous_1x", "fft_1x"]
 
@@ -52,7 +54,7 @@ class OneX:
     """The 1X of one frame."""
 
     displacement_um: np.ndarray
-    """(channels,) complex128, 1X displacement, micrometres 0-peak (phase convention: protocol.py)."""
+    """(channels,) complex128, 1X displacement, micrometres 0-peak (phasor convention: protocol.py)."""
     speed_rad_s: float
     """Rotor speed the 1X belongs to, rad/s."""
     method: str
@@ -64,9 +66,9 @@ class OneX:
 
 
 def synchronous_1x(acc: np.ndarray, fs: float, edges_s: np.ndarray) -> tuple[np.ndarray, float]:
-    """(complex 1X acceleration (C,) m/s^2, speed rad/s) from samples between keyphasor edges.
+    """(complex 1X (C,) in the channels' unit, speed rad/s) from samples between keyphasor edges.
 
-    acc : (N, C) float, m/s^2; fs : sample rate, Hz; edges_s : (E >= 2,) edge times after the
+    acc : (N, C) float, each channel's SI unit; fs : sample rate, Hz; edges_s : (E >= 2,) edge times after the
     first sample, s, strictly increasing.
     """
     n = acc.shape[0]
@@ -99,9 +101,9 @@ def _band_energy(power: np.ndarray, k: int, half: int) -> tuple[float, float]:
 def fft_1x(
     acc: np.ndarray, fs: float, reported_speed_rad_s: float
 ) -> tuple[np.ndarray, float, tuple[str, ...]]:
-    """(complex 1X acceleration (C,) m/s^2, speed rad/s, flags) by windowed FFT near the reported speed.
+    """(complex 1X (C,) in the channels' unit, speed rad/s, flags) by windowed FFT near the reported speed.
 
-    acc : (N, C) float, m/s^2. The amplitude and centroid are taken on the channel sum of
+    acc : (N, C) float, each channel's SI unit. The amplitude and centroid are taken on the channel sum of
     band powers for the frequency, per channel for the amplitude.
     """
     n = acc.shape[0]
@@ -138,13 +140,13 @@ def one_x(block: AccelBlock) -> OneX:
 
     ValueError when neither is possible (no edges and no reported speed, a speed above Nyquist).
     """
-    acc = acceleration(block)
+    values = channel_values(block)
     fs = float(block.sample_rate_hz)
     edges = edge_times_s(block)
     if edges is not None and edges.size >= 2:
-        x_acc, speed = synchronous_1x(acc, fs, edges)
-        return OneX(accel_to_displacement_um(x_acc, speed), speed, "synchronous", True)
+        x, speed = synchronous_1x(values, fs, edges)
+        return OneX(block_one_x_to_displacement_um(block, x, speed, True), speed, "synchronous", True)
     if block.speed_rad_s is None or not block.speed_rad_s > 0:
         raise ValueError("block has neither two keyphasor edges nor a reported speed: no 1X")
-    x_acc, speed, flags = fft_1x(acc, fs, float(block.speed_rad_s))
-    return OneX(accel_to_displacement_um(x_acc, speed), speed, "fft", False, flags)
+    x, speed, flags = fft_1x(values, fs, float(block.speed_rad_s))
+    return OneX(block_one_x_to_displacement_um(block, x, speed, False), speed, "fft", False, flags)

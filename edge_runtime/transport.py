@@ -195,7 +195,8 @@ class CanLink(Link):
         while True:
             msg = self._reader.get_message(timeout=0.0 if out else max(0.0, min(0.01, deadline - time.monotonic())))
             if msg is not None:
-                if not msg.is_error_frame and not msg.is_remote_frame:
+                # classic-CAN trains only: ISO-TP's FD frames reach the stacks through the notifier
+                if not (msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd):
                     out.append(("can", msg.arbitration_id, bytes(msg.data)))
                 continue
             for node, stack in self._stacks:

@@ -31,7 +31,8 @@ def pipe(bundle):
 
 def _summary(pipe, speed, amp_um=None, seq=0, flags=0):
     amp_um = pipe.model.predict(TRUTH, speed)[0] if amp_um is None else amp_um
-    return Summary1X(seq, seq * 800_000, np.asarray(amp_um) * 1e-6 * speed**2, np.zeros(2), speed, flags=flags)
+    return Summary1X(seq, seq * 800_000, np.asarray(amp_um) * 1e-6 * speed**2, np.zeros(2), speed, flags=flags,
+                     window_s=0.8)
 
 
 def test_clipped_fault_and_slow_frames_are_not_diagnosed(pipe):
@@ -121,3 +122,28 @@ def test_link_loss_reconnects_and_keeps_the_filter(tmp_path, bundle):
     assert lines[-1]["reconnects"] == 1
     # the replay reopens at its start: the filter kept its state and saw the frames again as out of order
     assert lines[-1]["frames"] >= 8 and lines[-1]["out_of_order"] >= 1
+
+
+def test_version_2_quantities_delays_faults_and_reboots(bundle):
+    from firmware_protocol import Quantity
+
+    pipe = Pipeline(bundle)
+    w = 2000.0
+    d_um = pipe.model.predict(TRUTH, w)[0] * np.exp(-1j * np.array([0.3, 1.1]))  # lags 0.3 and 1.1 rad
+    tau = np.array([1e-4, 2e-4])  # s: the channels' samples lag the signal; the phase contains w tau
+    # the same 1X sent as acceleration (lag + pi) and as displacement (metres), both delayed
+    acc = Summary1X(0, 0, np.abs(d_um) * 1e-6 * w**2, np.mod(np.array([0.3, 1.1]) + np.pi + w * tau, 2 * np.pi), w,
+                    window_s=0.8, group_delay_s=tau, boot_id=7)
+    disp = Summary1X(1, 0, np.abs(d_um) * 1e-6, np.array([0.3, 1.1]) + w * tau, w, window_s=0.8,
+                     quantity=[Quantity.DISPLACEMENT] * 2, group_delay_s=tau, boot_id=7)
+    r1, r2 = pipe.handle(Received(0, acc)), pipe.handle(Received(0, disp))
+    for r in (r1, r2):
+        got = [c["amplitude_um"] * np.exp(-1j * np.radians(c["phase_lag_deg"])) for c in r["one_x"]]
+        np.testing.assert_allclose(got, d_um, rtol=1e-4, atol=1e-4)
+    # a node that reboots starts its seq again: not a loss
+    pipe.handle(Received(0, Summary1X(0, 0, acc.amplitude, acc.phase_rad, w, window_s=0.8, boot_id=8)))
+    assert pipe.seq.reboots == 1 and pipe.seq.lost == 0 and pipe.seq.out_of_order == 0
+    # a channel fault on a channel the bundle uses: not diagnosed
+    bad = Summary1X(5, 0, acc.amplitude, acc.phase_rad, w, window_s=0.8, sensor_fault=[0, 2], boot_id=8)
+    r = pipe.handle(Received(0, bad))
+    assert "channel_fault" in r["flags"] and not r["diagnosed"]
