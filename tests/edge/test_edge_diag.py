@@ -175,3 +175,44 @@ def test_python_can_virtual_bus_with_1x_summaries(tmp_path, model):
     s = _check(lines, frames=20)
     assert {r["node"] for r in lines if r["type"] == "estimate"} == {2}
     assert s["decode_errors"] == {}
+
+
+def test_blocks_over_iso_tp_on_a_virtual_can_fd_bus(tmp_path, blocks):
+    import can
+    from firmware_protocol import encode_frame
+    from firmware_protocol.isotp_link import make_isotp_stack
+
+    out = tmp_path / "out.jsonl"
+    channel = f"edge-fd-{os.getpid()}"
+    runners, result = [], {}
+
+    def run():
+        result["rc"] = cli.main(["--can-interface", "virtual", "--can-channel", channel, "--can-fd", "--can-nodes", "3",
+                                 "--output", str(out), "--max-frames", "3"], runner_hook=runners.append)
+
+    t = threading.Thread(target=run)
+    t.start()
+    try:
+        time.sleep(1.0)
+        with can.Bus(interface="virtual", channel=channel, fd=True) as bus:
+            notifier = can.Notifier(bus, [])
+            stack = make_isotp_stack(bus, notifier, 3, "sensor")
+            stack.start()
+            try:
+                for b in blocks[:3]:
+                    stack.send(encode_frame(b))
+                    deadline = time.monotonic() + 20
+                    while stack.transmitting() and time.monotonic() < deadline:
+                        time.sleep(0.01)
+                t.join(timeout=30)
+            finally:
+                stack.stop()
+                notifier.stop()
+    finally:
+        if t.is_alive():
+            runners[0].stop()
+            t.join()
+    assert result["rc"] == 0
+    lines = _lines(out)
+    est = [r for r in lines if r["type"] == "estimate"]
+    assert len(est) == 3 and {r["node"] for r in est} == {3} and all(r["method"] == "synchronous" for r in est)
