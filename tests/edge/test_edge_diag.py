@@ -179,6 +179,7 @@ def test_python_can_virtual_bus_with_1x_summaries(tmp_path, model):
 
 def test_blocks_over_iso_tp_on_a_virtual_can_fd_bus(tmp_path, blocks):
     import can
+
     from firmware_protocol import encode_frame
     from firmware_protocol.isotp_link import make_isotp_stack
 
