@@ -88,10 +88,13 @@ class SerialLink(Link):
         if self._ser is None:
             raise TransportError(f"serial port {self.port} is not open")
         try:
+            # wait up to `timeout` for the first byte, then take whatever else is there without
+            # waiting (in_waiting is not a byte count on every URL handler: socket:// says 0 or 1)
             self._ser.timeout = timeout
-            data = self._ser.read(max(1, self._ser.in_waiting))
-            if data and self._ser.in_waiting:
-                data += self._ser.read(self._ser.in_waiting)
+            data = self._ser.read(1)
+            if data:
+                self._ser.timeout = 0
+                data += self._ser.read(READ_CHUNK)
         except (serial.SerialException, OSError, TypeError) as err:
             # pyserial raises TypeError from a closed fd on some platforms when the device vanishes
             raise LinkLost(f"serial port {self.port}: {err}") from err

@@ -217,3 +217,72 @@ def test_blocks_over_iso_tp_on_a_virtual_can_fd_bus(tmp_path, blocks):
     lines = _lines(out)
     est = [r for r in lines if r["type"] == "estimate"]
     assert len(est) == 3 and {r["node"] for r in est} == {3} and all(r["method"] == "synchronous" for r in est)
+
+
+def _start(port: str, out: Path, *extra: str) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.Popen([sys.executable, "-m", "edge_runtime.cli", "--port", port, "--output", str(out), *extra],
+                            stderr=subprocess.PIPE, text=True, env=env)
+
+
+def _wait_lines(out: Path, n: int, timeout: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and (not out.exists() or len(out.read_text().splitlines()) < n):
+        time.sleep(0.1)
+
+
+def test_wait_for_port_then_survive_the_device_going_away(tmp_path, blocks):
+    # the port appears only after start-up (a USB adapter plugged in late), then is unplugged
+    link = tmp_path / "ttyEDGE"
+    out = tmp_path / "out.jsonl"
+    proc = _start(str(link), out, "--wait-for-port")
+    master, slave = os.openpty()
+    try:
+        time.sleep(1.5)
+        assert proc.poll() is None  # still waiting, not exited with code 3
+        os.symlink(os.ttyname(slave), link)
+        time.sleep(1.5)
+        for b in blocks[:5]:
+            os.write(master, encode_wire(b))
+        _wait_lines(out, 5)
+        os.close(master)  # the device goes away: reads fail, edge-diag reconnects with backoff
+        master = None
+        time.sleep(1.5)
+        assert proc.poll() is None
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        if master is not None:
+            os.close(master)
+        os.close(slave)
+    assert proc.returncode == 0, err
+    lines = _lines(out)
+    assert lines[-1]["exit_reason"] == "SIGTERM" and lines[-1]["frames"] == 5 and lines[-1]["reconnects"] >= 1
+    assert "waiting for" in err and "link lost" in err
+
+
+def test_socket_url(tmp_path, blocks):
+    import socket
+
+    server = socket.create_server(("127.0.0.1", 0))
+    port = server.getsockname()[1]
+
+    def serve():
+        conn, _ = server.accept()
+        with conn:
+            time.sleep(0.5)  # pyserial's socket:// discards what is waiting when it opens
+            for b in blocks[:6]:
+                conn.sendall(encode_wire(b))
+            time.sleep(2.0)
+
+    t = threading.Thread(target=serve, daemon=True)
+    t.start()
+    out = tmp_path / "out.jsonl"
+    rc = cli.main(["--port", f"socket://127.0.0.1:{port}", "--output", str(out), "--max-frames", "6",
+                   "--idle-exit", "10"])
+    server.close()
+    assert rc == 0
+    s = _check(_lines(out), frames=6)
+    assert s["exit_reason"] == "max_frames"
