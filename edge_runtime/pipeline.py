@@ -11,10 +11,11 @@ mean stays) when its speed or 1X lies outside the surrogate's training domain, o
 finishing the update would overrun the time budget (the update's cost is predicted from a
 running mean of past updates). One filter per node.
 
-Until a node's filter has accepted ``settle_frames`` updates in a row its records carry the
-flag ``acquiring`` and the alarm is held: from the broad prior, one frame of two amplitudes
-can have more than one (magnitude, location) solution, and the first fix may be a wrong one
-that the gate and the adaptation then correct within a few frames.
+Until a node's filter has first accepted ``settle_frames`` updates in a row its records carry
+the flag ``acquiring`` and the alarm is held (once only: later outliers are flagged as such).
+From the broad prior, one frame of two amplitudes can have more than one (magnitude, location)
+solution, and the first fix may be a wrong one that the gate and the adaptation then correct
+within a few frames.
 """
 
 from __future__ import annotations
@@ -187,7 +188,9 @@ class Pipeline:
             state, result = track(state, z, onex.speed_rad_s, self.model, self.cfg, predict_only=bool(ood or late))
             if result.info is not None:
                 self._update_s += 0.1 * ((time.perf_counter() - t_f) - self._update_s)
-                streak = streak + 1 if result.info.updated else 0
+                # once acquired, a node stays acquired: outliers after a step change are flagged as such
+                settled = streak >= self.settings.settle_frames
+                streak = streak + 1 if result.info.updated else (streak if settled else 0)
                 if not result.info.updated:
                     flags.append("outlier")
                     c.outliers += 1

@@ -68,26 +68,30 @@ class OneX:
 def synchronous_1x(acc: np.ndarray, fs: float, edges_s: np.ndarray) -> tuple[np.ndarray, float]:
     """(complex 1X (C,) in the channels' unit, speed rad/s) from samples between keyphasor edges.
 
-    acc : (N, C) float, each channel's SI unit; fs : sample rate, Hz; edges_s : (E >= 2,) edge times after the
-    first sample, s, strictly increasing.
+    acc : (N, C) float, each channel's SI unit; fs : sample rate, Hz; edges_s : (E >= 2,) edge
+    times after the first sample, s, strictly increasing.
+
+    Within revolution k the angle is linear, theta = 2 pi (k + (t - t_k) / (t_{k+1} - t_k)), so
+    each sample's d theta is 2 pi / (fs (t_{k+1} - t_k)) (the midpoint rule), the first and last
+    sample's cut at t0 and t1.
     """
     n = acc.shape[0]
-    t = np.arange(n) / fs
-    t0, t1 = edges_s[0], edges_s[-1]
+    t0, t1 = float(edges_s[0]), float(edges_s[-1])
     revs = edges_s.size - 1
-    # the samples inside [t0, t1]
     i0, i1 = int(math.ceil(t0 * fs)), min(int(math.floor(t1 * fs)), n - 1)
     if i1 - i0 < 4:
         raise ValueError("fewer than 4 samples between the first and last keyphasor edge")
-    theta_edges = 2.0 * math.pi * np.arange(edges_s.size)
-    tt = t[i0 : i1 + 1]
-    theta = np.interp(tt, edges_s, theta_edges)
-    # d theta of each sample: midpoint rule on the angle grid, the ends clipped to [0, 2 pi R]
-    mid = np.interp(np.concatenate(([t0], 0.5 * (tt[1:] + tt[:-1]), [t1])), edges_s, theta_edges)
-    dtheta = np.diff(mid)
-    x = (acc[i0 : i1 + 1].T * (np.exp(-1j * theta) * dtheta)).sum(axis=1) / (math.pi * revs)
-    speed = 2.0 * math.pi * revs / (t1 - t0)
-    return x, speed
+    tt = np.arange(i0, i1 + 1) / fs
+    k = np.clip(np.searchsorted(edges_s, tt, side="right") - 1, 0, revs - 1)
+    period = edges_s[k + 1] - edges_s[k]
+    theta = 2.0 * math.pi * (k + (tt - edges_s[k]) / period)
+    dtheta = (2.0 * math.pi / fs) / period
+    # the end samples cover only [t0, t_i0 + dt/2] and [t_i1 - dt/2, t1]
+    dtheta[0] *= (tt[0] - t0) * fs + 0.5
+    dtheta[-1] *= (t1 - tt[-1]) * fs + 0.5
+    seg = acc[i0 : i1 + 1]
+    x = (np.cos(theta) * dtheta) @ seg - 1j * ((np.sin(theta) * dtheta) @ seg)
+    return x / (math.pi * revs), 2.0 * math.pi * revs / (t1 - t0)
 
 
 def _band_energy(power: np.ndarray, k: int, half: int) -> tuple[float, float]:

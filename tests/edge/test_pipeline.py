@@ -147,3 +147,18 @@ def test_version_2_quantities_delays_faults_and_reboots(bundle):
     bad = Summary1X(5, 0, acc.amplitude, acc.phase_rad, w, window_s=0.8, sensor_fault=[0, 2], boot_id=8)
     r = pipe.handle(Received(0, bad))
     assert "channel_fault" in r["flags"] and not r["diagnosed"]
+
+
+def test_alarm_rises_after_the_step_across_the_threshold_not_before(bundle):
+    pipe = Pipeline(bundle)
+    thr = pipe.alarm_cfg.threshold  # 2.04e-4 kg m, ISO 21940-11 G 2.5
+    rng = np.random.default_rng(12)
+    low, high = np.array([1.2e-4, 0.9]), np.array([3.2e-4, 0.9])
+    before = blocks_for_truth(pipe.model, low, 30, rng)
+    after = blocks_for_truth(pipe.model, high, 30, rng, start_seq=30)
+    states = [pipe.handle(Received(0, b))["alarm"] for b in before + after]
+    assert low[0] < thr < high[0]
+    assert set(states[:30]) == {"ok"}
+    first = states.index("alarm")
+    assert 30 <= first < 30 + 10, states
+    assert set(states[first:]) == {"alarm"}  # hysteresis: no chattering once raised
