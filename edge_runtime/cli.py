@@ -24,7 +24,7 @@ __all__ = ["main", "build_parser", "EXIT_CODES"]
 EXIT_CODES = {
     0: "stopped normally: SIGINT/SIGTERM, end of the replay file, --max-frames or --idle-exit reached",
     1: "internal error (a bug: please report the traceback)",
-    2: "bad command line",
+    2: "bad command line or setting",
     3: "the serial port, CAN channel or replay file does not exist (without --wait-for-port)",
     4: "the bundle was refused (message names the file and the problem)",
     5: "the link could not be opened for another reason, or the output file cannot be written",
@@ -137,7 +137,8 @@ def main(argv: list[str] | None = None, *, link=None, receiver=None, runner_hook
         sink.close()
         for sig, handler in old.items():
             signal.signal(sig, handler)
-    log.info("summary %s", json.dumps(summary, separators=(",", ":")))
+    # the summary always reaches stderr, whatever --log-level says
+    print(f"edge-diag summary {json.dumps(summary, separators=(',', ':'))}", file=sys.stderr, flush=True)
     return 1 if summary["exit_reason"] == "reader_error" else 0
 
 
