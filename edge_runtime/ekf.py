@@ -35,8 +35,9 @@ IEEE TAC 38(2), 1993): h is relinearised at the iterate x_i,
     x_{i+1} = x^- + K_i (z - h(x_i) - H_i (x^- - x_i)),
 
 K_i from H_i, until the step is below ``tol`` standard deviations or ``max_iter`` is reached;
-the covariance uses the last linearisation; no iteration when the first step is within a
-quarter of the posterior standard deviation (steps are measured in it). ``max_iter = 1`` is the EKF update above. Why:
+the covariance uses the last linearisation; no iteration when the first step is within
+``ITERATE_ABOVE_STD`` = 1 posterior standard deviation (steps are measured in it).
+``max_iter = 1`` is the EKF update above. Why:
 one frame's 1X is far more precise than the prior (a few hundredths of a micrometre against
 micrometres), so a single linearisation at a distant prior mean can jump to a wrong point with
 a collapsed covariance; Gauss-Newton iterations land on the posterior mode instead.
@@ -63,8 +64,20 @@ import numpy as np
 
 from .stats import chi2_ppf
 
-__all__ = ["FilterConfig", "FilterState", "StepInfo", "initial_state", "predict", "update", "iterated_update",
-           "adapt_q"]
+ITERATE_ABOVE_STD = 1.0
+"""First-step size, in posterior standard deviations, above which the update is relinearised."""
+
+__all__ = [
+    "ITERATE_ABOVE_STD",
+    "FilterConfig",
+    "FilterState",
+    "StepInfo",
+    "initial_state",
+    "predict",
+    "update",
+    "iterated_update",
+    "adapt_q",
+]
 
 
 @dataclass(frozen=True)
@@ -238,9 +251,9 @@ def iterated_update(
         return adapt_q(state, g.x - x_bar, cfg), StepInfo(g.y, g.S, g.nis, g.loglik, False, False), 1
     std = np.sqrt(np.clip(np.diag(g.P), 1e-300, None))
     it = 1
-    # a first step within a quarter of the posterior's standard deviation barely leaves the point
-    # of linearisation: relinearising would change it by far less than its own uncertainty
-    if float(np.max(np.abs(g.x - x_bar) / std)) < 0.25:
+    # a first step within the posterior's standard deviation stays where the linearisation is
+    # trusted anyway (the EKF's own assumption); only larger corrections are relinearised
+    if float(np.max(np.abs(g.x - x_bar) / std)) < ITERATE_ABOVE_STD:
         max_iter = 1
     while it < max_iter:
         x_i = g.x
