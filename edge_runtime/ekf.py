@@ -14,12 +14,16 @@ from frame to frame, which a white term H_c P_cc H_c^T added to R would ignore.
 Update (H = dh/dx, H_c = dh/dc at the predicted state, y = z - h(x^-)):
 
     S   = H P^- H^T + H C H_c^T + H_c C^T H^T + H_c P_cc H_c^T + R
-    K   = (P^- H^T + C H_c^T) S^-1                  (solved by Cholesky, no inverse)
+    K   = (P^- H^T + C H_c^T) S^-1                  (a linear solve, no inverse; Cholesky for log det S)
     x^+ = x^- + K y
     [P^+ C^+; C^+T P_cc] = A P_aug A^T + [K; 0] R [K; 0]^T,   A = I - [K; 0] [H  H_c]
 
 the Joseph form on the augmented covariance, valid for the consider gain [K; 0] that is not
-the optimal gain of the augmented system. With P_cc = 0 it is the textbook EKF update.
+the optimal gain of the augmented system, evaluated block by block:
+
+    P^+ = ((I - K H) P - K H_c C^T) (I - K H)^T - C^+ (K H_c)^T + K R K^T,   C^+ = (I - K H) C - K H_c P_cc
+
+With P_cc = 0 (and C = 0) it is the textbook EKF update.
 
 Process noise adaptation: innovation-based covariance matching over a sliding window
 (Mohamed & Schwarz, "Adaptive Kalman filtering for INS/GPS", J. Geodesy 73, 193-203, 1999,
@@ -186,28 +190,27 @@ class _Gain(NamedTuple):
 def _schmidt(state: FilterState, z, h, H, Hc, R, cfg: FilterConfig) -> _Gain:
     """The Schmidt-Kalman update equations of the module docstring (no gating, no adaptation)."""
     x, P, C = state.x, state.P, state.C
-    n, p, m = x.size, C.shape[1], z.size
+    m = z.size
     y = z - h
     PHt = P @ H.T + C @ Hc.T  # (n, m): cov(x, z)
-    S = H @ PHt + Hc @ (C.T @ H.T) + Hc @ cfg.P_cc @ Hc.T + R
+    HcPcc = Hc @ cfg.P_cc
+    S = H @ PHt + Hc @ (C.T @ H.T) + HcPcc @ Hc.T + R
     S = 0.5 * (S + S.T)
-    L = np.linalg.cholesky(S)
-    # K = PHt S^-1 via two triangular solves on S = L L^T
-    K = np.linalg.solve(L.T, np.linalg.solve(L, PHt.T)).T
-    w = np.linalg.solve(L, y)
-    nis = float(w @ w)
+    L = np.linalg.cholesky(S)  # S must be positive definite; its factor gives log det S
+    # K^T = S^-1 PHt^T and S^-1 y from one solve with both right-hand sides
+    sol = np.linalg.solve(S, np.column_stack([PHt.T, y]))
+    K = sol[:, :-1].T
+    nis = float(y @ sol[:, -1])
     loglik = -0.5 * (nis + 2.0 * float(np.log(np.diag(L)).sum()) + m * math.log(2.0 * math.pi))
-    # Joseph form on the augmented covariance [[P, C], [C^T, P_cc]] with gain [K; 0]
-    P_aug = np.block([[P, C], [C.T, cfg.P_cc]])
-    KH = np.zeros((n + p, n + p))
-    KH[:n] = K @ np.hstack([H, Hc])
-    A = np.eye(n + p) - KH
-    P_aug = A @ P_aug @ A.T
-    P_aug[:n, :n] += K @ R @ K.T
+    # Joseph form of the augmented covariance [[P, C], [C^T, P_cc]] with gain [K; 0], by blocks:
+    # A = [[I - K H, -K H_c], [0, I]];  A P_aug A^T + [K; 0] R [K; 0]^T
+    IKH = np.eye(x.size) - K @ H
+    KHc = K @ Hc
+    C_new = IKH @ C - KHc @ cfg.P_cc
+    P_new = (IKH @ P - KHc @ C.T) @ IKH.T - C_new @ KHc.T + K @ R @ K.T
     x_new = x + K @ y
     clipped = bool(np.any(x_new < cfg.low) or np.any(x_new > cfg.high))
-    return _Gain(np.clip(x_new, cfg.low, cfg.high), 0.5 * (P_aug[:n, :n] + P_aug[:n, :n].T),
-                 P_aug[:n, n:].copy(), y, S, nis, loglik, clipped)
+    return _Gain(np.clip(x_new, cfg.low, cfg.high), 0.5 * (P_new + P_new.T), C_new, y, S, nis, loglik, clipped)
 
 
 def update(
