@@ -20,6 +20,7 @@ within a few frames.
 
 from __future__ import annotations
 
+import logging
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -44,6 +45,8 @@ from .surrogate import SurrogateModel
 from .tracker import filter_config, prior, track
 
 __all__ = ["Settings", "Counters", "Pipeline", "latency_percentiles"]
+
+log = logging.getLogger("edge_runtime")
 
 MIN_SPEED_FRAC = 0.1
 """Default minimum speed for diagnosis, fraction of the top of the bundle's speed domain."""
@@ -79,6 +82,7 @@ class Counters:
     other_frames: int = 0
     outliers: int = 0
     over_budget: int = 0
+    filter_errors: int = 0
     dropped: int = 0
     reconnects: int = 0
     skipped: Counter = field(default_factory=Counter)
@@ -185,7 +189,15 @@ class Pipeline:
             late = elapsed + self._update_s > self.budget_s
             flags += ood + (["over_budget"] if late else [])
             t_f = time.perf_counter()
-            state, result = track(state, z, onex.speed_rad_s, self.model, self.cfg, predict_only=bool(ood or late))
+            try:
+                state, result = track(state, z, onex.speed_rad_s, self.model, self.cfg,
+                                      predict_only=bool(ood or late))
+            except (np.linalg.LinAlgError, FloatingPointError) as err:
+                # numerical trouble (S not positive definite): keep the state, predict only, say so
+                log.warning("node %d seq %d: filter update failed (%s); predict-only", rec.node, item.seq, err)
+                c.filter_errors += 1
+                flags.append("filter_error")
+                state, result = track(state, None, onex.speed_rad_s, self.model, self.cfg, predict_only=True)
             if result.info is not None:
                 self._update_s += 0.1 * ((time.perf_counter() - t_f) - self._update_s)
                 # once acquired, a node stays acquired: outliers after a step change are flagged as such
@@ -270,6 +282,7 @@ class Pipeline:
             "dropped": c.dropped,
             "reconnects": c.reconnects,
             "over_budget": c.over_budget,
+            "filter_errors": c.filter_errors,
             "budget_ms": 1e3 * self.budget_s,
             **latency_percentiles(c.latencies_ms),
         }

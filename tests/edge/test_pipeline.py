@@ -162,3 +162,21 @@ def test_alarm_rises_after_the_step_across_the_threshold_not_before(bundle):
     first = states.index("alarm")
     assert 30 <= first < 30 + 10, states
     assert set(states[first:]) == {"alarm"}  # hysteresis: no chattering once raised
+
+
+def test_numerical_trouble_is_flagged_not_a_crash(bundle, monkeypatch):
+    from edge_runtime.surrogate import Evaluation
+
+    pipe = Pipeline(bundle)
+    real = pipe.model.evaluate
+
+    def broken(x, speed):  # a negative variance makes S indefinite: Cholesky fails
+        ev = real(x, speed)
+        return Evaluation(ev.h, ev.H, ev.Hc, -1e9 * np.ones_like(ev.var))
+
+    monkeypatch.setattr(pipe.model, "evaluate", broken)
+    before = pipe._filter(0)[0]
+    r = pipe.handle(Received(0, _summary(pipe, 2000.0)))
+    assert "filter_error" in r["flags"] and not r["updated"]
+    after = pipe._filter(0)[0]
+    assert np.array_equal(after.x, before.x) and pipe.summary()["filter_errors"] == 1
