@@ -11,11 +11,11 @@ mean stays) when its speed or 1X lies outside the surrogate's training domain, o
 finishing the update would overrun the time budget (the update's cost is predicted from a
 running mean of past updates). One filter per node.
 
-Until a node's filter has first accepted ``settle_frames`` updates in a row its records carry
-the flag ``acquiring`` and the alarm is held (once only: later outliers are flagged as such).
-From the broad prior, one frame of two amplitudes can have more than one (magnitude, location)
-solution, and the first fix may be a wrong one that the gate and the adaptation then correct
-within a few frames.
+A node's first ``acquire_frames`` diagnosed frames are scored on a grid of the state domain
+(acquire.py: from the broad prior one frame of 1X amplitudes can fit more than one state); the
+filter then starts from the grid posterior around its mode. Until then, and until the filter
+has accepted ``settle_frames`` updates in a row, records carry ``acquiring`` and the alarm is
+held (once per node: later outliers are flagged as such).
 """
 
 from __future__ import annotations
@@ -24,13 +24,15 @@ import logging
 import time
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
 from firmware_protocol import AccelBlock, DecodeError, Status, Summary1X
 
+from .acquire import GridState, grid_moments, grid_step, make_grid
 from .bundle import Bundle
-from .ekf import FilterState
+from .ekf import FilterState, initial_state
 from .estimate import AlarmState, alarm_config, alarm_step, exceed_probability, parameter_summary
 from .protocol import (
     NodeHealth,
@@ -42,14 +44,25 @@ from .protocol import (
 )
 from .spectrum import OneX, one_x
 from .surrogate import SurrogateModel
-from .tracker import filter_config, prior, track
+from .tracker import TrackResult, filter_config, prior, track
 
-__all__ = ["Settings", "Counters", "Pipeline", "latency_percentiles"]
+__all__ = ["Settings", "Counters", "NodeState", "Pipeline", "latency_percentiles"]
 
 log = logging.getLogger("edge_runtime")
 
 MIN_SPEED_FRAC = 0.1
 """Default minimum speed for diagnosis, fraction of the top of the bundle's speed domain."""
+
+
+class NodeState(NamedTuple):
+    """One node's diagnosis: its filter, its grid posterior while acquiring, its alarm."""
+
+    filter: FilterState
+    grid: GridState | None
+    """The first fix's grid posterior (acquire.py) until the filter takes over; then None."""
+    alarm: AlarmState
+    streak: int
+    """Accepted filter updates in a row since the filter took over (saturates once settled)."""
 
 
 @dataclass(frozen=True)
@@ -67,7 +80,9 @@ class Settings:
     seed: int = 0
     """Seed of the alarm's fixed draws (multi-plane bundles only)."""
     settle_frames: int = 5
-    """Accepted updates in a row before a node's estimate counts as acquired."""
+    """Accepted filter updates in a row, after the grid's first fix, before a node counts as acquired."""
+    acquire_frames: int = 3
+    """Diagnosed frames scored on the state grid before the filter starts (0: start from the prior)."""
 
 
 @dataclass
@@ -115,16 +130,18 @@ class Pipeline:
         self.min_speed = MIN_SPEED_FRAC * top if settings.min_speed_rad_s is None else settings.min_speed_rad_s
         by = {i["name"]: i for i in bundle.config["inputs"]}
         self.units = [by[s]["unit"] for s in self.model.state_names]
-        self.filters: dict[int, tuple[FilterState, AlarmState, int]] = {}
+        self.nodes: dict[int, NodeState] = {}
+        self.grid = make_grid(self.model)
         self.counters = Counters()
         self.seq = SeqTracker()
         self.health = NodeHealth()
         self._update_s = 0.0  # running mean of an update's cost, s
 
-    def _filter(self, node: int) -> tuple[FilterState, AlarmState, int]:
-        if node not in self.filters:
-            self.filters[node] = (prior(self.bundle, self.model), AlarmState(), 0)
-        return self.filters[node]
+    def _node(self, node: int) -> NodeState:
+        if node not in self.nodes:
+            grid = GridState(np.zeros(len(self.grid.points)), 0) if self.settings.acquire_frames > 0 else None
+            self.nodes[node] = NodeState(prior(self.bundle, self.model), grid, AlarmState(), 0)
+        return self.nodes[node]
 
     def observe(self, rec: Received) -> None:
         """Count seq gaps of a frame as it comes off the link (before any queue, so drops are not losses)."""
@@ -180,46 +197,41 @@ class Pipeline:
             flags.append("channel_fault")
         if self.health.is_fault(rec.node):
             flags.append("node_fault")
-        state, alarm, streak = self._filter(rec.node)
+        node = self._node(rec.node)
+        state, alarm, streak = node.filter, node.alarm, node.streak
         diagnosed = not flags
-        result = None
+        result, shown, updated = None, (state.x, state.P), False
         if diagnosed:
             ood = self.model.out_of_domain(z, onex.speed_rad_s)
             elapsed = decode_s + (time.perf_counter() - t0)
             late = elapsed + self._update_s > self.budget_s
             flags += ood + (["over_budget"] if late else [])
-            t_f = time.perf_counter()
-            try:
-                state, result = track(state, z, onex.speed_rad_s, self.model, self.cfg,
-                                      predict_only=bool(ood or late))
-            except (np.linalg.LinAlgError, FloatingPointError) as err:
-                # numerical trouble (S not positive definite): keep the state, predict only, say so
-                log.warning("node %d seq %d: filter update failed (%s); predict-only", rec.node, item.seq, err)
-                c.filter_errors += 1
-                flags.append("filter_error")
-                state, result = track(state, None, onex.speed_rad_s, self.model, self.cfg, predict_only=True)
-            if result.info is not None:
-                self._update_s += 0.1 * ((time.perf_counter() - t_f) - self._update_s)
-                # once acquired, a node stays acquired: outliers after a step change are flagged as such
-                settled = streak >= self.settings.settle_frames
-                streak = streak + 1 if result.info.updated else (streak if settled else 0)
-                if not result.info.updated:
-                    flags.append("outlier")
-                    c.outliers += 1
-                if result.info.clipped:
-                    flags.append("clipped_to_domain")
-            else:
-                c.predict_only += 1
             c.diagnosed += 1
+            if node.grid is not None and not (ood or late):
+                node, shown = self._acquire(node, z, onex.speed_rad_s)
+                state, updated = node.filter, True
+                result = TrackResult(None, None, 1)
+            elif node.grid is not None:
+                c.predict_only += 1
+            else:
+                state, result = self._track(rec, item, state, z, onex.speed_rad_s, bool(ood or late), flags)
+                shown = (state.x, state.P)
+                if result.info is not None:
+                    updated = result.info.updated
+                    # once acquired, a node stays acquired: outliers after a step change are flagged as such
+                    settled = streak >= self.settings.settle_frames
+                    streak = streak + 1 if updated else (streak if settled else 0)
+                else:
+                    c.predict_only += 1
         else:
             for f in flags:
                 c.skipped[f] += 1
-        p = exceed_probability(state.x, state.P, self.model.low, self.model.high, self.alarm_cfg)
-        if streak < self.settings.settle_frames:
+        p = exceed_probability(shown[0], shown[1], self.model.low, self.model.high, self.alarm_cfg)
+        if node.grid is not None or streak < self.settings.settle_frames:
             flags.append("acquiring")
         elif diagnosed:
             alarm = alarm_step(alarm, p, item.seq, self.alarm_cfg)
-        self.filters[rec.node] = (state, alarm, streak)
+        self.nodes[rec.node] = node._replace(filter=state, alarm=alarm, streak=streak)
         t_end = time.perf_counter()
         total_ms = 1e3 * (decode_s + t_end - t0)
         if total_ms > 1e3 * self.budget_s:
@@ -227,11 +239,41 @@ class Pipeline:
             if "over_budget" not in flags:
                 flags.append("over_budget")
         c.latencies_ms.append(total_ms)
-        return self._record(rec, item, onex, z, state, result, p, alarm, diagnosed, flags,
+        return self._record(rec, item, onex, z, shown, result, updated, p, alarm, diagnosed, flags,
                             {"decode": 1e3 * decode_s, "spectrum": 1e3 * (t_spec - t0),
                              "filter": 1e3 * (t_end - t_spec), "total": total_ms})
 
-    def _record(self, rec, item, onex, z, state, result, p, alarm, diagnosed, flags, latency) -> dict:
+    def _acquire(self, node: NodeState, z: np.ndarray, speed: float) -> tuple[NodeState, tuple]:
+        """One frame into the grid posterior; after ``acquire_frames`` frames the filter starts from it."""
+        grid = grid_step(node.grid if node.grid.frames else None, z, speed, self.model, self.grid, self.cfg.sensor_var)
+        shown = grid_moments(grid, self.grid, basin=False)
+        if grid.frames < self.settings.acquire_frames:
+            return node._replace(grid=grid), shown
+        x0, P0 = grid_moments(grid, self.grid, basin=True)
+        return node._replace(filter=initial_state(x0, P0, self.model.p, self.cfg.q_floor), grid=None), shown
+
+    def _track(self, rec, item, state, z, speed, predict_only, flags):
+        """The EKF step, with numerical trouble turned into a flag."""
+        c = self.counters
+        t_f = time.perf_counter()
+        try:
+            state, result = track(state, z, speed, self.model, self.cfg, predict_only=predict_only)
+        except (np.linalg.LinAlgError, FloatingPointError) as err:
+            # numerical trouble (S not positive definite): keep the state, predict only, say so
+            log.warning("node %d seq %d: filter update failed (%s); predict-only", rec.node, item.seq, err)
+            c.filter_errors += 1
+            flags.append("filter_error")
+            return track(state, None, speed, self.model, self.cfg, predict_only=True)
+        if result.info is not None:
+            self._update_s += 0.1 * ((time.perf_counter() - t_f) - self._update_s)
+            if not result.info.updated:
+                flags.append("outlier")
+                c.outliers += 1
+            if result.info.clipped:
+                flags.append("clipped_to_domain")
+        return state, result
+
+    def _record(self, rec, item, onex, z, shown, result, updated, p, alarm, diagnosed, flags, latency) -> dict:
         info = None if result is None else result.info
         one_x_list = []
         if onex is not None:
@@ -249,13 +291,13 @@ class Pipeline:
             "one_x": one_x_list,
             "measurement_um": None if z is None else [float(v) for v in z],
             "prediction_um": None if result is None or result.h is None else [float(v) for v in result.h],
-            "parameters": parameter_summary(self.model.state_names, self.units, state.x, state.P,
+            "parameters": parameter_summary(self.model.state_names, self.units, shown[0], shown[1],
                                             self.model.low, self.model.high),
             "p_exceed": p,
             "threshold": self.alarm_cfg.threshold,
             "alarm": "alarm" if alarm.active else "ok",
             "diagnosed": diagnosed,
-            "updated": bool(info is not None and info.updated),
+            "updated": bool(updated),
             "nis": None if info is None else float(info.nis),
             "onnx_calls": 0 if result is None else result.iterations,
             "latency_ms": latency,

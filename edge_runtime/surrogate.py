@@ -137,6 +137,11 @@ class SurrogateModel:
         mean, _, var = self.bundle.predict(self._rows(np.atleast_2d(x), self.c_mean[None, :], speed))
         return mean[0], var[0]
 
+    def predict_many(self, X: np.ndarray, speed: float) -> tuple[np.ndarray, np.ndarray]:
+        """Mean (G, m) um and BVS-corrected variance (G, m) um^2 at states X (G, n), one ONNX call."""
+        mean, _, var = self.bundle.predict(self._rows(X, self.c_mean[None, :], speed))
+        return mean, var
+
     def evaluate(self, x: np.ndarray, speed: float) -> Evaluation:
         """h, H, Hc and variance at x (n,) and speed rad/s, from one batched ONNX call."""
         n, p = self.n, self.p

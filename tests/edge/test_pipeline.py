@@ -36,7 +36,7 @@ def _summary(pipe, speed, amp_um=None, seq=0, flags=0):
 
 
 def test_clipped_fault_and_slow_frames_are_not_diagnosed(pipe):
-    before = pipe._filter(0)[0]
+    before = pipe._node(0).filter
     r = pipe.handle(Received(0, _summary(pipe, 2000.0, flags=int(Flag.CLIPPED))))
     assert not r["diagnosed"] and "clipped" in r["flags"] and not r["updated"]
     r = pipe.handle(Received(0, _summary(pipe, 100.0, seq=1)))
@@ -44,19 +44,20 @@ def test_clipped_fault_and_slow_frames_are_not_diagnosed(pipe):
     pipe.handle(Received(0, Status(0, 0, Health.FAULT)))
     r = pipe.handle(Received(0, _summary(pipe, 2000.0, seq=2)))
     assert "node_fault" in r["flags"]
-    after = pipe._filter(0)[0]
+    after = pipe._node(0).filter
     assert np.array_equal(before.x, after.x) and np.array_equal(before.P, after.P) and after.k == before.k
     pipe.handle(Received(0, Status(1, 0, Health.OK)))
     assert pipe.handle(Received(0, _summary(pipe, 2000.0, seq=3)))["diagnosed"]
     assert pipe.counters.skipped == {"clipped": 1, "below_min_speed": 1, "node_fault": 1}
 
 
-def test_out_of_domain_frames_are_predict_only(pipe):
+def test_out_of_domain_frames_are_predict_only(bundle):
+    pipe = Pipeline(bundle, Settings(acquire_frames=0))  # the filter from the prior, no grid first fix
     r = pipe.handle(Received(0, _summary(pipe, 2000.0, amp_um=[500.0, 900.0])))
     assert "amplitude_out_of_domain" in r["flags"] and r["diagnosed"] and not r["updated"]
     r = pipe.handle(Received(0, _summary(pipe, 4500.0, amp_um=[1.0, 1.0], seq=1)))
     assert "speed_out_of_domain" in r["flags"] and not r["updated"]
-    state = pipe._filter(0)[0]
+    state = pipe._node(0).filter
     assert np.array_equal(state.x, pipe.bundle.config["filter"]["initial_state"]) and state.k == 2
     assert pipe.counters.predict_only == 2
 
@@ -167,7 +168,7 @@ def test_alarm_rises_after_the_step_across_the_threshold_not_before(bundle):
 def test_numerical_trouble_is_flagged_not_a_crash(bundle, monkeypatch):
     from edge_runtime.surrogate import Evaluation
 
-    pipe = Pipeline(bundle)
+    pipe = Pipeline(bundle, Settings(acquire_frames=0))
     real = pipe.model.evaluate
 
     def broken(x, speed):  # a negative variance makes S indefinite: Cholesky fails
@@ -175,8 +176,23 @@ def test_numerical_trouble_is_flagged_not_a_crash(bundle, monkeypatch):
         return Evaluation(ev.h, ev.H, ev.Hc, -1e9 * np.ones_like(ev.var))
 
     monkeypatch.setattr(pipe.model, "evaluate", broken)
-    before = pipe._filter(0)[0]
+    before = pipe._node(0).filter
     r = pipe.handle(Received(0, _summary(pipe, 2000.0)))
     assert "filter_error" in r["flags"] and not r["updated"]
-    after = pipe._filter(0)[0]
+    after = pipe._node(0).filter
     assert np.array_equal(after.x, before.x) and pipe.summary()["filter_errors"] == 1
+
+
+def test_the_grid_first_fix_brackets_the_truth_from_the_first_frame(bundle):
+    truth = np.array([3e-4, 0.9])
+    inside_first, inside_later = [], []
+    for seed in range(8):
+        pipe = Pipeline(bundle)
+        blocks = blocks_for_truth(pipe.model, truth, 12, np.random.default_rng(100 + seed))
+        recs = [pipe.handle(Received(0, b)) for b in blocks]
+        ok = [r["parameters"]["magnitude"]["lo95"] <= truth[0] <= r["parameters"]["magnitude"]["hi95"] for r in recs]
+        inside_first.append(ok[0])
+        inside_later.append(all(ok[3:]))
+        assert recs[0]["flags"] == ["acquiring"] and recs[0]["onnx_calls"] == 1
+        assert pipe._node(0).grid is None  # handed over to the filter after 3 frames
+    assert all(inside_first) and all(inside_later), (inside_first, inside_later)
