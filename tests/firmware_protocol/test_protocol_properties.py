@@ -249,6 +249,25 @@ def test_stream_recovers_every_frame_between_junk(fs, junk) -> None:
     assert dec.buffered_bytes <= dec.max_encoded_bytes
 
 
+v2_frames = st.one_of(
+    accel_blocks().filter(lambda f: f.version == 2),
+    summaries(version=st.just(2)),
+    statuses(version=st.just(2)),
+    device_infos(),
+    host_messages,
+)
+
+
+@SETTINGS
+@given(st.lists(v2_frames, min_size=1, max_size=4), st.lists(st.binary(max_size=40), min_size=5, max_size=5))
+def test_a_version_2_frame_after_noise_without_delimiter_is_never_lost(fs, junk) -> None:
+    """Version 2's leading delimiter: line noise right before a frame (no 0x00 in it) costs no frame."""
+    junk = [j.replace(b"\x00", b"\x01") for j in junk]
+    stream = b"".join(j + encode_wire(f) for j, f in zip(junk, fs, strict=False)) + junk[-1]
+    out = StreamDecoder().feed(stream)
+    assert [x for x in out if not isinstance(x, DecodeError)] == fs
+
+
 def _summary(items: list) -> list:
     return [(type(x).__name__, str(x)) if isinstance(x, DecodeError) else x for x in items]
 
@@ -327,3 +346,17 @@ def test_can_assembler_survives_any_messages(frame, noise) -> None:
 def test_timestamps_beyond_48_bits_do_not_fit_classic_can() -> None:
     with pytest.raises(ValueError):
         frame_to_can(Status(0, 2**48, Health.OK, version=1), 1)
+
+
+@SETTINGS
+@given(can_frames, st.data())
+def test_double_receptions_anywhere_in_a_train_never_lose_it(frame, data) -> None:
+    """CAN's double reception repeats a message right after itself; any such repeats cost nothing."""
+    node = frame.node if frame.version == 2 else 9
+    msgs = frame_to_can(frame, node)
+    repeats = data.draw(st.lists(st.integers(0, len(msgs) - 1), max_size=6))
+    stream = [m for i, m in enumerate(msgs) for m in [m] * (1 + repeats.count(i))]
+    asm = ClassicCanAssembler()
+    out = [x for m in stream for x in asm.feed(m.arbitration_id, m.data)]
+    assert [(x.node_id, x.frame) for x in out] == [(node, frame)]
+    assert asm.duplicates == len(repeats) and sum(asm.errors.values()) == 0
