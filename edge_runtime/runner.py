@@ -164,7 +164,15 @@ class Runner:
 
     def run(self, on_record: Callable[[dict], None] | None = None) -> dict:
         """Run until stopped; returns the summary (also written as the sink's last line)."""
-        self._open(self.wait_for_port)
+        try:
+            self._open(self.wait_for_port)
+        except PortNotFound:
+            if not self._stop.is_set():
+                raise
+            # SIGINT/SIGTERM while waiting for the port: a normal stop, with its (empty) summary
+            summary = {**self.pipeline.summary(), "exit_reason": self.exit_reason}
+            self.sink.write(summary)
+            return summary
         reader = threading.Thread(target=self._reader, name="edge-reader", daemon=True)
         reader.start()
         last_data = time.monotonic()

@@ -302,3 +302,17 @@ def test_socket_url(tmp_path, blocks):
     assert rc == 0
     s = _check(_lines(out), frames=6)
     assert s["exit_reason"] == "max_frames"
+
+
+def test_sigint_while_waiting_for_the_port_is_a_normal_stop(tmp_path):
+    out = tmp_path / "out.jsonl"
+    proc = _start(str(tmp_path / "never"), out, "--wait-for-port")
+    try:
+        time.sleep(1.5)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert _lines(out)[-1]["exit_reason"] == "SIGINT" and _lines(out)[-1]["frames"] == 0
