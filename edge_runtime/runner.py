@@ -181,6 +181,7 @@ class Runner:
                 try:
                     item, decode_s = self.queue.get(timeout=0.05)
                 except queue.Empty:
+                    self.sink.sync_if_due()
                     if self._reader_done.is_set():
                         self.exit_reason = "end_of_replay" if self.exit_reason == "stopped" else self.exit_reason
                         break

@@ -41,6 +41,7 @@ class JsonLinesSink:
             except OSError as err:
                 raise OSError(f"cannot open output file {self.path}: {err.strerror}") from err
         self._last_sync = time.monotonic()
+        self._dirty = False
         self.lines = 0
 
     def write(self, record: dict) -> None:
@@ -53,11 +54,23 @@ class JsonLinesSink:
             data = memoryview(line.encode())
             while data:
                 data = data[os.write(self._fd, data):]
-            now = time.monotonic()
-            if now - self._last_sync >= self.fsync_interval_s:
-                os.fsync(self._fd)
-                self._last_sync = now
+            self._dirty = True
+            self.sync_if_due()
         self.lines += 1
+
+    def sync_if_due(self) -> None:
+        """fsync unsynced lines once ``fsync_interval_s`` has passed since the last fsync.
+
+        The runner also calls it while no frames arrive, so the last lines before a quiet spell
+        are on disk within the interval too.
+        """
+        if self._fd is None or not self._dirty:
+            return
+        now = time.monotonic()
+        if now - self._last_sync >= self.fsync_interval_s:
+            os.fsync(self._fd)
+            self._last_sync = now
+            self._dirty = False
 
     def close(self) -> None:
         """fsync and close the file (safe to call twice)."""

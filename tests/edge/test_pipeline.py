@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import time
 
 import numpy as np
 import pytest
@@ -13,6 +15,7 @@ from edge_runtime.bundle import load_bundle
 from edge_runtime.errors import LinkLost
 from edge_runtime.pipeline import Pipeline, Settings
 from edge_runtime.protocol import Received
+from edge_runtime.sink import JsonLinesSink
 from edge_runtime.transport import ReplayLink
 from firmware_protocol import AccelBlock, Flag, Health, Status, Summary1X, encode_wire
 
@@ -196,3 +199,22 @@ def test_the_grid_first_fix_brackets_the_truth_from_the_first_frame(bundle):
         assert recs[0]["flags"] == ["acquiring"] and recs[0]["onnx_calls"] == 1
         assert pipe._node(0).grid is None  # handed over to the filter after 3 frames
     assert all(inside_first) and all(inside_later), (inside_first, inside_later)
+
+
+def test_sink_writes_whole_lines_and_fsyncs_within_the_interval(tmp_path, monkeypatch):
+    synced = []
+    real = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: (synced.append(fd), real(fd)))
+    f = tmp_path / "out.jsonl"
+    f.write_text('{"type": "old"}\n')
+    sink = JsonLinesSink(f, fsync_interval_s=0.05)
+    sink.write({"a": 1})
+    n = len(synced)
+    sink.sync_if_due()  # too early: nothing new to do
+    assert len(synced) == n
+    time.sleep(0.06)
+    sink.sync_if_due()  # a quiet spell: the pending line is fsync'd anyway
+    assert len(synced) == n + 1
+    sink.close()
+    sink.close()  # safe twice
+    assert [json.loads(x) for x in f.read_text().splitlines()] == [{"type": "old"}, {"a": 1}]  # appended
