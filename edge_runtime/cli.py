@@ -63,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
                                                                  "bundle's)")
     p.add_argument("--min-speed", type=float, default=None, help="frames below this speed are not diagnosed, "
                                                                  "rad/s (default: 10%% of the bundle's top speed)")
-    p.add_argument("--no-consider", action="store_true", help="hold the clearances at their mean instead of "
+    p.add_argument("--no-consider", action="store_true", help="hold the consider parameters at their mean instead of "
                                                               "carrying their posterior (for comparison)")
     p.add_argument("--alarm-on", type=float, default=0.95, help="raise the alarm at P(exceed) >= this "
                                                                 "(default 0.95)")

@@ -5,7 +5,7 @@ Model (random walk, per frame k):
     x_k = x_{k-1} + w_k,        w_k ~ N(0, Q_k)
     z_k = h(x_k, c, omega_k) + v_k,   v_k ~ N(0, R_k),  R_k = diag(sigma_s^2 + sigma_BVS^2(x_k))
 
-with c the consider parameters (the clearances' posterior N(c_bar, P_cc) from the bundle): a
+with c the consider parameters (the bundle's influential parameters, posterior N(c_bar, P_cc)): a
 Schmidt-Kalman ("consider") filter (Schmidt 1966; Simon, *Optimal State Estimation*, 2006,
 sec. 7.5) keeps the cross-covariance C = cov(x, c) and the fixed P_cc, never updates c, and
 so carries their uncertainty into every gain and covariance, including its correlation

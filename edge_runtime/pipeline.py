@@ -74,7 +74,7 @@ class Settings:
     min_speed_rad_s: float | None = None
     """Frames slower than this are not diagnosed, rad/s (default: 10 % of the speed domain's top)."""
     consider: bool = True
-    """Carry the clearances' posterior as consider parameters (False: fixed at their mean)."""
+    """Carry the influential parameters' posterior as consider parameters (False: fixed at their mean)."""
     p_on: float = 0.95
     p_off: float = 0.5
     seed: int = 0

@@ -43,7 +43,7 @@ def filter_config(
 ) -> FilterConfig:
     """Filter settings from the bundle: domain, process-noise floor, consider covariance, sensor noise.
 
-    ``consider=False`` drops the consider parameters' uncertainty (P_cc = 0): the clearances
+    ``consider=False`` drops the consider parameters' uncertainty (P_cc = 0): they
     are then fixed values, which is what the consider term is measured against.
     """
     f = bundle.config["filter"]

@@ -36,3 +36,26 @@ def test_edge_runtime_import_is_light():
 def test_the_check_would_catch_a_heavy_import():
     mods = _modules_after("import edge_runtime\nimport scipy.linalg")
     assert any(m.split(".")[0] == "scipy" for m in mods)
+
+
+def test_edge_runtime_never_names_the_default_machine_or_its_parameters():
+    # roles come from the bundle (filter.state, influential_parameters, outputs[].measures): no code
+    # path may key off the default bundle's names; only bundle.py names the default bundle's directory
+    import ast
+    from pathlib import Path
+
+    import edge_runtime
+
+    cal = json.loads((Path(edge_runtime.__file__).parents[1] / "exported/six_stage_compressor/calibration.json")
+                     .read_text())
+    names = {i["name"] for i in cal["inputs"]} | {o["name"] for o in cal["outputs"]}
+    names -= {"speed"}  # generic; the runtime finds the speed input by its unit
+    bad = []
+    for path in Path(edge_runtime.__file__).parent.glob("*.py"):
+        text = path.read_text()
+        if path.name != "bundle.py" and ("compressor" in text.lower() or "clearance" in text.lower()):
+            bad.append(f"{path.name}: names the machine or its clearances")
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value in names:
+                bad.append(f"{path.name}:{node.lineno}: string literal {node.value!r}")
+    assert not bad, bad
