@@ -316,3 +316,42 @@ def test_sigint_while_waiting_for_the_port_is_a_normal_stop(tmp_path):
             proc.kill()
     assert proc.returncode == 0, err
     assert _lines(out)[-1]["exit_reason"] == "SIGINT" and _lines(out)[-1]["frames"] == 0
+
+
+def test_slcan_adapter_on_a_pty(tmp_path, model):
+    # the pty's other end plays an slcan (LAWICEL) USB adapter: edge-diag opens it, then reads 't' frames
+    import tty
+
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    out = tmp_path / "out.jsonl"
+    runners, result = [], {}
+
+    def run():
+        result["rc"] = cli.main(["--can-interface", "slcan", "--can-channel", f"{os.ttyname(slave)}@115200",
+                                 "--can-bitrate", "500000", "--output", str(out), "--max-frames", "8"],
+                                runner_hook=runners.append)
+
+    t = threading.Thread(target=run)
+    t.start()
+    try:
+        time.sleep(1.5)
+        rng = np.random.default_rng(3)
+        for k in range(8):
+            w = rng.uniform(1000, 3500)
+            amp_acc = model.predict(TRUTH, w)[0] * 1e-6 * w**2
+            s = Summary1X(k, k * 800_000, amp_acc, rng.uniform(0, 6, 2), w, window_s=0.8, node=1)
+            for m in frame_to_can(s, node_id=1):
+                os.write(master, f"t{m.arbitration_id:03X}{len(m.data)}{m.data.hex().upper()}\r".encode())
+            time.sleep(0.01)
+        t.join(timeout=30)
+    finally:
+        if t.is_alive():
+            runners[0].stop()
+            t.join()
+        os.close(master)
+        os.close(slave)
+    assert result["rc"] == 0
+    est = [r for r in _lines(out) if r["type"] == "estimate"]
+    assert len(est) == 8 and {r["node"] for r in est} == {1}
