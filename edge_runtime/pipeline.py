@@ -42,7 +42,7 @@ from .protocol import (
     faulty_channels,
     summary_displacement_um,
 )
-from .spectrum import OneX, one_x
+from .spectrum import OneX, check_one_x, one_x
 from .surrogate import SurrogateModel
 from .tracker import TrackResult, filter_config, prior, track
 
@@ -177,7 +177,7 @@ class Pipeline:
                 onex = one_x(item)
             elif isinstance(item, Summary1X):
                 disp, has_phase = summary_displacement_um(item)
-                onex = OneX(disp, float(item.speed_rad_s), "summary", has_phase)
+                onex = check_one_x(OneX(disp, float(item.speed_rad_s), "summary", has_phase))
         except ValueError:
             flags.append("no_1x")
         t_spec = time.perf_counter()

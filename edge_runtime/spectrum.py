@@ -35,7 +35,7 @@ from firmware_protocol import AccelBlock
 
 from .protocol import block_one_x_to_displacement_um, channel_values, edge_times_s
 
-__all__ = ["OneX", "one_x", "synchronous_1x", "fft_1x"]
+__all__ = ["OneX", "one_x", "check_one_x", "synchronous_1x", "fft_1x", "MIN_FFT_SAMPLES"]
 
 SEARCH_FRAC = 0.05
 """Half-width of the 1X search band around the reported speed, fraction of it."""
@@ -45,6 +45,8 @@ BAND_FRAC = 0.02
 BAND_MIN_BINS = 4
 MIN_PEAK_SNR = 10.0
 """Band power over (bins x median bin power) below which no 1X is declared found."""
+MIN_FFT_SAMPLES = 64
+"""Shortest block the FFT path analyses (a Hann window of fewer samples is mostly taper)."""
 HARMONIC_RATIO = 0.5
 """A half-frequency peak with at least this fraction of the found amplitude flags 'harmonic_ambiguous'."""
 
@@ -111,6 +113,8 @@ def fft_1x(
     band powers for the frequency, per channel for the amplitude.
     """
     n = acc.shape[0]
+    if n < MIN_FFT_SAMPLES:
+        raise ValueError(f"block of {n} samples < {MIN_FFT_SAMPLES}: too short for the FFT 1X")
     w = np.hanning(n)
     spec = np.fft.rfft((acc - acc.mean(axis=0)) * w[:, None], axis=0)  # (n//2+1, C)
     power = (spec.real**2 + spec.imag**2).sum(axis=1)
@@ -149,8 +153,15 @@ def one_x(block: AccelBlock) -> OneX:
     edges = edge_times_s(block)
     if edges is not None and edges.size >= 2:
         x, speed = synchronous_1x(values, fs, edges)
-        return OneX(block_one_x_to_displacement_um(block, x, speed, True), speed, "synchronous", True)
+        return check_one_x(OneX(block_one_x_to_displacement_um(block, x, speed, True), speed, "synchronous", True))
     if block.speed_rad_s is None or not block.speed_rad_s > 0:
         raise ValueError("block has neither two keyphasor edges nor a reported speed: no 1X")
     x, speed, flags = fft_1x(values, fs, float(block.speed_rad_s))
-    return OneX(block_one_x_to_displacement_um(block, x, speed, False), speed, "fft", False, flags)
+    return check_one_x(OneX(block_one_x_to_displacement_um(block, x, speed, False), speed, "fft", False, flags))
+
+
+def check_one_x(r: OneX) -> OneX:
+    """``r``, or ValueError when numerical trouble left it non-finite (it must never reach the filter)."""
+    if not (np.all(np.isfinite(r.displacement_um)) and math.isfinite(r.speed_rad_s) and r.speed_rad_s > 0):
+        raise ValueError("the 1X or its speed is not finite and positive")
+    return r

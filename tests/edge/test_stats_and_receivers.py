@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import json
+import os
+
 import numpy as np
-from hypothesis import given, settings
+import pytest
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy import stats
 
@@ -43,3 +47,60 @@ def test_can_receiver_never_raises(msgs):
     out = CanReceiver().feed(msgs)
     assert all(hasattr(r, "item") for r in out)
     assert np.all([isinstance(r.node, int) for r in out])
+
+
+@pytest.fixture(scope="module")
+def pipeline():
+    from edge_runtime.bundle import load_bundle
+    from edge_runtime.pipeline import Pipeline
+
+    return Pipeline(load_bundle())
+
+
+@settings(max_examples=int(os.environ.get("EDGE_FUZZ_EXAMPLES", 150)), deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    n=st.integers(1, 600),
+    channels=st.integers(1, 4),
+    fs=st.sampled_from([1000.0, 5120.0, 20000.0]),  # keyphasor blocks last < 2**32 ns
+    speed=st.one_of(st.none(), st.floats(0.0, 5000.0)),
+    n_edges=st.one_of(st.none(), st.integers(0, 40)),
+    seed=st.integers(0, 2**31),
+    fill=st.sampled_from(["noise", "zeros", "clipped"]),
+)
+def test_any_valid_block_gives_a_record_that_serialises(pipeline, n, channels, fs, speed, n_edges, seed, fill):
+    # whatever a node sends inside the protocol's ranges, the stages never raise and the record is strict JSON
+    from edge_runtime.protocol import Received
+    from firmware_protocol import AccelBlock
+
+    rng = np.random.default_rng(seed)
+    samples = {"noise": rng.integers(-3000, 3000, (n, channels)), "zeros": np.zeros((n, channels)),
+               "clipped": np.full((n, channels), 32767)}[fill].astype(np.int16)
+    edges = None
+    if n_edges is not None:
+        span = int(n / fs * 1e9)
+        edges = np.unique(rng.integers(0, max(span, 1), n_edges)).astype(np.uint32) if span > 1 else np.array([],
+                                                                                                             np.uint32)
+    block = AccelBlock(0, 0, fs, np.full(channels, 1e-3, np.float32), samples, speed, edges)
+    record = pipeline.handle(Received(0, block))
+    json.dumps(record, allow_nan=False)
+
+
+@settings(max_examples=int(os.environ.get("EDGE_FUZZ_EXAMPLES", 150)), deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    amps=st.lists(st.floats(0.0, 1e6), min_size=1, max_size=8),
+    speed=st.one_of(st.none(), st.floats(0.0, 5000.0)),
+    phase=st.booleans(),
+    version=st.sampled_from([1, 2]),
+)
+def test_any_valid_summary_gives_a_record_that_serialises(pipeline, amps, speed, phase, version):
+    from edge_runtime.protocol import Received
+    from firmware_protocol import Summary1X
+
+    kw = {"window_s": 0.5} if version == 2 else {}
+    try:
+        s = Summary1X(0, 0, np.array(amps), np.zeros(len(amps)) if phase else None, speed, version=version, **kw)
+    except ValueError:
+        return  # outside what the protocol lets a node send
+    json.dumps(pipeline.handle(Received(0, s)), allow_nan=False)
