@@ -143,15 +143,19 @@ class Pipeline:
             self.nodes[node] = NodeState(prior(self.bundle, self.model), grid, AlarmState(), 0)
         return self.nodes[node]
 
-    def observe(self, rec: Received) -> None:
-        """Count seq gaps of a frame as it comes off the link (before any queue, so drops are not losses)."""
-        if not isinstance(rec.item, DecodeError):
-            self.seq.update(rec.node, rec.item)
+    def observe(self, rec: Received) -> str | None:
+        """Count seq gaps of a frame as it comes off the link (before any queue, so drops are not
+        losses); its SeqTracker status, None for a decode error."""
+        if isinstance(rec.item, DecodeError):
+            return None
+        return self.seq.update(rec.node, rec.item)
 
-    def handle(self, rec: Received, decode_s: float = 0.0, *, observed: bool = False) -> dict | None:
+    def handle(self, rec: Received, decode_s: float = 0.0, *, seq_status: str | None = None) -> dict | None:
         """Process one received item; the estimate record of a frame with a 1X, else None.
 
-        ``observed``: :meth:`observe` was already called for it (the runner does, in its reader).
+        ``seq_status``: what :meth:`observe` said when the runner's reader saw it; None: observe now.
+        A duplicate (the same seq twice: a repeated transmission) is not diagnosed, so one
+        measurement never counts twice.
         """
         t0 = time.perf_counter()
         c = self.counters
@@ -160,8 +164,8 @@ class Pipeline:
         if isinstance(item, DecodeError):
             c.decode_errors[item.kind.value] += 1
             return None
-        if not observed:
-            self.seq.update(rec.node, item)
+        if seq_status is None:
+            seq_status = self.seq.update(rec.node, item)
         if isinstance(item, Status):
             c.status_frames += 1
             self.health.update(rec.node, item)
@@ -197,6 +201,8 @@ class Pipeline:
             flags.append("channel_fault")
         if self.health.is_fault(rec.node):
             flags.append("node_fault")
+        if seq_status == "duplicate":
+            flags.append("duplicate")
         node = self._node(rec.node)
         state, alarm, streak = node.filter, node.alarm, node.streak
         diagnosed = not flags
@@ -321,6 +327,7 @@ class Pipeline:
             "decode_errors": dict(c.decode_errors),
             "lost": self.seq.lost,
             "out_of_order": self.seq.out_of_order,
+            "duplicates": self.seq.duplicates,
             "dropped": c.dropped,
             "reconnects": c.reconnects,
             "over_budget": c.over_budget,

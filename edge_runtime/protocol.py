@@ -112,9 +112,9 @@ class SeqTracker:
     """Counts frames lost between consecutive ``seq`` values of one (node, frame type).
 
     A gap of g means g - 1 frames never arrived. A new non-zero ``boot_id`` (version 2) is a node
-    restart: its seq starts afresh, counted in ``reboots``, not as a loss. A repeated or older
-    seq (duplicate, reorder, or a version-1 node's restart) counts as ``out_of_order`` and
-    restarts the count from it. Wraps at 2**32.
+    restart: its seq starts afresh, counted in ``reboots``, not as a loss. The same seq again is
+    a ``duplicate``; an older one (reorder, or a version-1 node's restart) counts as
+    ``out_of_order`` and restarts the count from it. Wraps at 2**32.
     """
 
     _MOD = 1 << 32
@@ -124,26 +124,31 @@ class SeqTracker:
         self._last: dict[tuple[int, type], tuple[int, int]] = {}
         self.lost = 0
         self.out_of_order = 0
+        self.duplicates = 0
         self.reboots = 0
 
-    def update(self, node: int, frame) -> int:
-        """Record ``frame``; return how many frames of its kind were lost just before it."""
+    def update(self, node: int, frame) -> str:
+        """Record ``frame``; return 'next', 'gap' (frames were lost before it, counted), 'first',
+        'reboot', 'duplicate' (the same seq again) or 'out_of_order' (older, or a jump too large)."""
         key = (node, type(frame))
         boot = getattr(frame, "boot_id", 0)
         last = self._last.get(key)
         self._last[key] = (boot, frame.seq)
         if last is None:
-            return 0
+            return "first"
         last_boot, last_seq = last
         if boot and last_boot and boot != last_boot:
             self.reboots += 1
-            return 0
+            return "reboot"
         gap = (frame.seq - last_seq) % self._MOD
-        if gap == 0 or gap > self._MAX_GAP:
+        if gap == 0:
+            self.duplicates += 1
+            return "duplicate"
+        if gap > self._MAX_GAP:
             self.out_of_order += 1
-            return 0
+            return "out_of_order"
         self.lost += gap - 1
-        return gap - 1
+        return "next" if gap == 1 else "gap"
 
 
 @dataclass

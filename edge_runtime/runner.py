@@ -56,7 +56,7 @@ class Runner:
         if queue_size < 1:
             raise ValueError(f"queue_size={queue_size} must be >= 1")
         self.link, self.receiver, self.pipeline, self.sink = link, receiver, pipeline, sink
-        self.queue: queue.Queue[tuple[Received, float]] = queue.Queue(maxsize=queue_size)
+        self.queue: queue.Queue[tuple[Received, float, str | None]] = queue.Queue(maxsize=queue_size)
         self.live, self.realtime = live, realtime
         self.max_frames, self.idle_exit_s, self.wait_for_port = max_frames, idle_exit_s, wait_for_port
         self.live_stream = live_stream if live_stream is not None else sys.stderr
@@ -90,18 +90,18 @@ class Runner:
                 raise PortNotFound(f"{self.link.name}: stopped while waiting for it")
             delay = min(2 * delay, BACKOFF_S[1])
 
-    def _put(self, item: Received, decode_s: float) -> None:
+    def _put(self, item: Received, decode_s: float, status: str | None) -> None:
         if isinstance(self.link, ReplayLink) and not self.realtime:
             while not self._stop.is_set():
                 try:
-                    self.queue.put((item, decode_s), timeout=0.1)
+                    self.queue.put((item, decode_s, status), timeout=0.1)
                     return
                 except queue.Full:
                     continue
             return
         while True:
             try:
-                self.queue.put_nowait((item, decode_s))
+                self.queue.put_nowait((item, decode_s, status))
                 return
             except queue.Full:
                 try:
@@ -134,10 +134,10 @@ class Runner:
                 items = self.receiver.feed(data)
                 decode_s = (time.perf_counter() - t0) / max(len(items), 1)
                 for item in items:
-                    self.pipeline.observe(item)
+                    status = self.pipeline.observe(item)
                     if self.realtime:
                         self._pace(item, clock)
-                    self._put(item, decode_s)
+                    self._put(item, decode_s, status)
                 if isinstance(self.link, ReplayLink) and self.link.at_eof:
                     return
         except Exception:  # noqa: BLE001 - reported, then the main loop ends the run
@@ -179,7 +179,7 @@ class Runner:
         try:
             while not self._stop.is_set():
                 try:
-                    item, decode_s = self.queue.get(timeout=0.05)
+                    item, decode_s, status = self.queue.get(timeout=0.05)
                 except queue.Empty:
                     self.sink.sync_if_due()
                     if self._reader_done.is_set():
@@ -190,7 +190,7 @@ class Runner:
                         break
                     continue
                 last_data = time.monotonic()
-                record = self.pipeline.handle(item, decode_s, observed=True)
+                record = self.pipeline.handle(item, decode_s, seq_status=status)
                 if record is not None:
                     self.sink.write(record)
                     if on_record is not None:

@@ -218,3 +218,17 @@ def test_sink_writes_whole_lines_and_fsyncs_within_the_interval(tmp_path, monkey
     sink.close()
     sink.close()  # safe twice
     assert [json.loads(x) for x in f.read_text().splitlines()] == [{"type": "old"}, {"a": 1}]  # appended
+
+
+def test_a_duplicated_frame_is_not_diagnosed_twice(bundle):
+    pipe = Pipeline(bundle, Settings(acquire_frames=0))
+    s = _summary(pipe, 2000.0, seq=4)
+    first = pipe.handle(Received(0, s))
+    k = pipe._node(0).filter.k
+    again = pipe.handle(Received(0, s))
+    assert first["diagnosed"] and not again["diagnosed"] and "duplicate" in again["flags"]
+    assert pipe._node(0).filter.k == k
+    later = pipe.handle(Received(0, _summary(pipe, 2000.0, seq=3)))  # reordered: older, still diagnosed
+    assert later["diagnosed"]
+    s = pipe.summary()
+    assert s["duplicates"] == 1 and s["out_of_order"] == 1 and s["lost"] == 0
