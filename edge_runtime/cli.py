@@ -24,7 +24,7 @@ __all__ = ["main", "build_parser", "EXIT_CODES"]
 EXIT_CODES = {
     0: "stopped normally: SIGINT/SIGTERM, end of the replay file, --max-frames or --idle-exit reached",
     1: "internal error (a bug: please report the traceback)",
-    2: "bad command line",
+    2: "bad command line or setting",
     3: "the serial port, CAN channel or replay file does not exist (without --wait-for-port)",
     4: "the bundle was refused (message names the file and the problem)",
     5: "the link could not be opened for another reason, or the output file cannot be written",
@@ -63,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
                                                                  "bundle's)")
     p.add_argument("--min-speed", type=float, default=None, help="frames below this speed are not diagnosed, "
                                                                  "rad/s (default: 10%% of the bundle's top speed)")
-    p.add_argument("--no-consider", action="store_true", help="hold the clearances at their mean instead of "
+    p.add_argument("--no-consider", action="store_true", help="hold the consider parameters at their mean instead of "
                                                               "carrying their posterior (for comparison)")
     p.add_argument("--alarm-on", type=float, default=0.95, help="raise the alarm at P(exceed) >= this "
                                                                 "(default 0.95)")
@@ -137,7 +137,8 @@ def main(argv: list[str] | None = None, *, link=None, receiver=None, runner_hook
         sink.close()
         for sig, handler in old.items():
             signal.signal(sig, handler)
-    log.info("summary %s", json.dumps(summary, separators=(",", ":")))
+    # the summary always reaches stderr, whatever --log-level says
+    print(f"edge-diag summary {json.dumps(summary, separators=(',', ':'))}", file=sys.stderr, flush=True)
     return 1 if summary["exit_reason"] == "reader_error" else 0
 
 

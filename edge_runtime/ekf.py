@@ -5,7 +5,7 @@ Model (random walk, per frame k):
     x_k = x_{k-1} + w_k,        w_k ~ N(0, Q_k)
     z_k = h(x_k, c, omega_k) + v_k,   v_k ~ N(0, R_k),  R_k = diag(sigma_s^2 + sigma_BVS^2(x_k))
 
-with c the consider parameters (the clearances' posterior N(c_bar, P_cc) from the bundle): a
+with c the consider parameters (the bundle's influential parameters, posterior N(c_bar, P_cc)): a
 Schmidt-Kalman ("consider") filter (Schmidt 1966; Simon, *Optimal State Estimation*, 2006,
 sec. 7.5) keeps the cross-covariance C = cov(x, c) and the fixed P_cc, never updates c, and
 so carries their uncertainty into every gain and covariance, including its correlation
@@ -14,12 +14,16 @@ from frame to frame, which a white term H_c P_cc H_c^T added to R would ignore.
 Update (H = dh/dx, H_c = dh/dc at the predicted state, y = z - h(x^-)):
 
     S   = H P^- H^T + H C H_c^T + H_c C^T H^T + H_c P_cc H_c^T + R
-    K   = (P^- H^T + C H_c^T) S^-1                  (solved by Cholesky, no inverse)
+    K   = (P^- H^T + C H_c^T) S^-1                  (a linear solve, no inverse; Cholesky for log det S)
     x^+ = x^- + K y
     [P^+ C^+; C^+T P_cc] = A P_aug A^T + [K; 0] R [K; 0]^T,   A = I - [K; 0] [H  H_c]
 
 the Joseph form on the augmented covariance, valid for the consider gain [K; 0] that is not
-the optimal gain of the augmented system. With P_cc = 0 it is the textbook EKF update.
+the optimal gain of the augmented system, evaluated block by block:
+
+    P^+ = ((I - K H) P - K H_c C^T) (I - K H)^T - C^+ (K H_c)^T + K R K^T,   C^+ = (I - K H) C - K H_c P_cc
+
+With P_cc = 0 (and C = 0) it is the textbook EKF update.
 
 Process noise adaptation: innovation-based covariance matching over a sliding window
 (Mohamed & Schwarz, "Adaptive Kalman filtering for INS/GPS", J. Geodesy 73, 193-203, 1999,
@@ -35,8 +39,9 @@ IEEE TAC 38(2), 1993): h is relinearised at the iterate x_i,
     x_{i+1} = x^- + K_i (z - h(x_i) - H_i (x^- - x_i)),
 
 K_i from H_i, until the step is below ``tol`` standard deviations or ``max_iter`` is reached;
-the covariance uses the last linearisation; no iteration when the first step is within a
-quarter of the posterior standard deviation (steps are measured in it). ``max_iter = 1`` is the EKF update above. Why:
+the covariance uses the last linearisation; no iteration when the first step is within
+``ITERATE_ABOVE_STD`` = 1 posterior standard deviation (steps are measured in it).
+``max_iter = 1`` is the EKF update above. Why:
 one frame's 1X is far more precise than the prior (a few hundredths of a micrometre against
 micrometres), so a single linearisation at a distant prior mean can jump to a wrong point with
 a collapsed covariance; Gauss-Newton iterations land on the posterior mode instead.
@@ -63,8 +68,20 @@ import numpy as np
 
 from .stats import chi2_ppf
 
-__all__ = ["FilterConfig", "FilterState", "StepInfo", "initial_state", "predict", "update", "iterated_update",
-           "adapt_q"]
+ITERATE_ABOVE_STD = 1.0
+"""First-step size, in posterior standard deviations, above which the update is relinearised."""
+
+__all__ = [
+    "ITERATE_ABOVE_STD",
+    "FilterConfig",
+    "FilterState",
+    "StepInfo",
+    "initial_state",
+    "predict",
+    "update",
+    "iterated_update",
+    "adapt_q",
+]
 
 
 @dataclass(frozen=True)
@@ -173,28 +190,27 @@ class _Gain(NamedTuple):
 def _schmidt(state: FilterState, z, h, H, Hc, R, cfg: FilterConfig) -> _Gain:
     """The Schmidt-Kalman update equations of the module docstring (no gating, no adaptation)."""
     x, P, C = state.x, state.P, state.C
-    n, p, m = x.size, C.shape[1], z.size
+    m = z.size
     y = z - h
     PHt = P @ H.T + C @ Hc.T  # (n, m): cov(x, z)
-    S = H @ PHt + Hc @ (C.T @ H.T) + Hc @ cfg.P_cc @ Hc.T + R
+    HcPcc = Hc @ cfg.P_cc
+    S = H @ PHt + Hc @ (C.T @ H.T) + HcPcc @ Hc.T + R
     S = 0.5 * (S + S.T)
-    L = np.linalg.cholesky(S)
-    # K = PHt S^-1 via two triangular solves on S = L L^T
-    K = np.linalg.solve(L.T, np.linalg.solve(L, PHt.T)).T
-    w = np.linalg.solve(L, y)
-    nis = float(w @ w)
+    L = np.linalg.cholesky(S)  # S must be positive definite; its factor gives log det S
+    # K^T = S^-1 PHt^T and S^-1 y from one solve with both right-hand sides
+    sol = np.linalg.solve(S, np.column_stack([PHt.T, y]))
+    K = sol[:, :-1].T
+    nis = float(y @ sol[:, -1])
     loglik = -0.5 * (nis + 2.0 * float(np.log(np.diag(L)).sum()) + m * math.log(2.0 * math.pi))
-    # Joseph form on the augmented covariance [[P, C], [C^T, P_cc]] with gain [K; 0]
-    P_aug = np.block([[P, C], [C.T, cfg.P_cc]])
-    KH = np.zeros((n + p, n + p))
-    KH[:n] = K @ np.hstack([H, Hc])
-    A = np.eye(n + p) - KH
-    P_aug = A @ P_aug @ A.T
-    P_aug[:n, :n] += K @ R @ K.T
+    # Joseph form of the augmented covariance [[P, C], [C^T, P_cc]] with gain [K; 0], by blocks:
+    # A = [[I - K H, -K H_c], [0, I]];  A P_aug A^T + [K; 0] R [K; 0]^T
+    IKH = np.eye(x.size) - K @ H
+    KHc = K @ Hc
+    C_new = IKH @ C - KHc @ cfg.P_cc
+    P_new = (IKH @ P - KHc @ C.T) @ IKH.T - C_new @ KHc.T + K @ R @ K.T
     x_new = x + K @ y
     clipped = bool(np.any(x_new < cfg.low) or np.any(x_new > cfg.high))
-    return _Gain(np.clip(x_new, cfg.low, cfg.high), 0.5 * (P_aug[:n, :n] + P_aug[:n, :n].T),
-                 P_aug[:n, n:].copy(), y, S, nis, loglik, clipped)
+    return _Gain(np.clip(x_new, cfg.low, cfg.high), 0.5 * (P_new + P_new.T), C_new, y, S, nis, loglik, clipped)
 
 
 def update(
@@ -238,9 +254,9 @@ def iterated_update(
         return adapt_q(state, g.x - x_bar, cfg), StepInfo(g.y, g.S, g.nis, g.loglik, False, False), 1
     std = np.sqrt(np.clip(np.diag(g.P), 1e-300, None))
     it = 1
-    # a first step within a quarter of the posterior's standard deviation barely leaves the point
-    # of linearisation: relinearising would change it by far less than its own uncertainty
-    if float(np.max(np.abs(g.x - x_bar) / std)) < 0.25:
+    # a first step within the posterior's standard deviation stays where the linearisation is
+    # trusted anyway (the EKF's own assumption); only larger corrections are relinearised
+    if float(np.max(np.abs(g.x - x_bar) / std)) < ITERATE_ABOVE_STD:
         max_iter = 1
     while it < max_iter:
         x_i = g.x

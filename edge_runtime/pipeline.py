@@ -3,41 +3,66 @@
     Received -> (status / decode error: counted) -> spectrum (block) or summary -> checks
              -> measurement z -> filter (update, predict-only or untouched) -> estimate record
 
-A frame is **not diagnosed** (its record says so, the filter is untouched) when it is clipped,
-its node's last status is FAULT, its speed is below the minimum, its 1X could not be found or
-is ambiguous, or it lacks the channels/phase the bundle's outputs need. It is **predict-only**
-(the covariance grows, the mean stays) when its speed or 1X lies outside the surrogate's
-training domain, or when finishing the update would overrun the time budget (the update's
-cost is predicted from a running mean of past updates). One filter per node.
+A frame is **not diagnosed** (its record says so, the filter is untouched) when a channel the
+bundle's outputs use is clipped or reports a sensor fault, its node's last status is FAULT,
+its speed is below the minimum, its 1X could not be found or is ambiguous, or it lacks the
+channels/phase the bundle's outputs need. It is **predict-only** (the covariance grows, the
+mean stays) when its speed or 1X lies outside the surrogate's training domain, or when
+finishing the update would overrun the time budget (the update's cost is predicted from a
+running mean of past updates). One filter per node.
 
-Until a node's filter has accepted ``settle_frames`` updates in a row its records carry the
-flag ``acquiring`` and the alarm is held: from the broad prior, one frame of two amplitudes
-can have more than one (magnitude, location) solution, and the first fix may be a wrong one
-that the gate and the adaptation then correct within a few frames.
+A node's first ``acquire_frames`` diagnosed frames are scored on a grid of the state domain
+(acquire.py: from the broad prior one frame of 1X amplitudes can fit more than one state); the
+filter then starts from the grid posterior around its mode. Until then, and until the filter
+has accepted ``settle_frames`` updates in a row, records carry ``acquiring`` and the alarm is
+held (once per node: later outliers are flagged as such).
 """
 
 from __future__ import annotations
 
+import logging
 import time
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
 from firmware_protocol import AccelBlock, DecodeError, Status, Summary1X
 
+from .acquire import GridState, grid_moments, grid_step, make_grid
 from .bundle import Bundle
-from .ekf import FilterState
+from .ekf import FilterState, initial_state
 from .estimate import AlarmState, alarm_config, alarm_step, exceed_probability, parameter_summary
-from .protocol import NodeHealth, Received, SeqTracker, is_clipped, summary_displacement_um
-from .spectrum import OneX, one_x
+from .protocol import (
+    NodeHealth,
+    Received,
+    SeqTracker,
+    clipped_channels,
+    faulty_channels,
+    summary_displacement_um,
+)
+from .spectrum import OneX, check_one_x, one_x
 from .surrogate import SurrogateModel
-from .tracker import filter_config, prior, track
+from .tracker import TrackResult, filter_config, prior, track
 
-__all__ = ["Settings", "Counters", "Pipeline", "latency_percentiles"]
+__all__ = ["Settings", "Counters", "NodeState", "Pipeline", "latency_percentiles"]
+
+log = logging.getLogger("edge_runtime")
 
 MIN_SPEED_FRAC = 0.1
 """Default minimum speed for diagnosis, fraction of the top of the bundle's speed domain."""
+
+
+class NodeState(NamedTuple):
+    """One node's diagnosis: its filter, its grid posterior while acquiring, its alarm."""
+
+    filter: FilterState
+    grid: GridState | None
+    """The first fix's grid posterior (acquire.py) until the filter takes over; then None."""
+    alarm: AlarmState
+    streak: int
+    """Accepted filter updates in a row since the filter took over (saturates once settled)."""
 
 
 @dataclass(frozen=True)
@@ -49,13 +74,15 @@ class Settings:
     min_speed_rad_s: float | None = None
     """Frames slower than this are not diagnosed, rad/s (default: 10 % of the speed domain's top)."""
     consider: bool = True
-    """Carry the clearances' posterior as consider parameters (False: fixed at their mean)."""
+    """Carry the influential parameters' posterior as consider parameters (False: fixed at their mean)."""
     p_on: float = 0.95
     p_off: float = 0.5
     seed: int = 0
     """Seed of the alarm's fixed draws (multi-plane bundles only)."""
     settle_frames: int = 5
-    """Accepted updates in a row before a node's estimate counts as acquired."""
+    """Accepted filter updates in a row, after the grid's first fix, before a node counts as acquired."""
+    acquire_frames: int = 3
+    """Diagnosed frames scored on the state grid before the filter starts (0: start from the prior)."""
 
 
 @dataclass
@@ -67,8 +94,10 @@ class Counters:
     diagnosed: int = 0
     predict_only: int = 0
     status_frames: int = 0
+    other_frames: int = 0
     outliers: int = 0
     over_budget: int = 0
+    filter_errors: int = 0
     dropped: int = 0
     reconnects: int = 0
     skipped: Counter = field(default_factory=Counter)
@@ -101,26 +130,32 @@ class Pipeline:
         self.min_speed = MIN_SPEED_FRAC * top if settings.min_speed_rad_s is None else settings.min_speed_rad_s
         by = {i["name"]: i for i in bundle.config["inputs"]}
         self.units = [by[s]["unit"] for s in self.model.state_names]
-        self.filters: dict[int, tuple[FilterState, AlarmState, int]] = {}
+        self.nodes: dict[int, NodeState] = {}
+        self.grid = make_grid(self.model)
         self.counters = Counters()
         self.seq = SeqTracker()
         self.health = NodeHealth()
         self._update_s = 0.0  # running mean of an update's cost, s
 
-    def _filter(self, node: int) -> tuple[FilterState, AlarmState, int]:
-        if node not in self.filters:
-            self.filters[node] = (prior(self.bundle, self.model), AlarmState(), 0)
-        return self.filters[node]
+    def _node(self, node: int) -> NodeState:
+        if node not in self.nodes:
+            grid = GridState(np.zeros(len(self.grid.points)), 0) if self.settings.acquire_frames > 0 else None
+            self.nodes[node] = NodeState(prior(self.bundle, self.model), grid, AlarmState(), 0)
+        return self.nodes[node]
 
-    def observe(self, rec: Received) -> None:
-        """Count seq gaps of a frame as it comes off the link (before any queue, so drops are not losses)."""
-        if not isinstance(rec.item, DecodeError):
-            self.seq.update(rec.node, rec.item)
+    def observe(self, rec: Received) -> str | None:
+        """Count seq gaps of a frame as it comes off the link (before any queue, so drops are not
+        losses); its SeqTracker status, None for a decode error."""
+        if isinstance(rec.item, DecodeError):
+            return None
+        return self.seq.update(rec.node, rec.item)
 
-    def handle(self, rec: Received, decode_s: float = 0.0, *, observed: bool = False) -> dict | None:
+    def handle(self, rec: Received, decode_s: float = 0.0, *, seq_status: str | None = None) -> dict | None:
         """Process one received item; the estimate record of a frame with a 1X, else None.
 
-        ``observed``: :meth:`observe` was already called for it (the runner does, in its reader).
+        ``seq_status``: what :meth:`observe` said when the runner's reader saw it; None: observe now.
+        A duplicate (the same seq twice: a repeated transmission) is not diagnosed, so one
+        measurement never counts twice.
         """
         t0 = time.perf_counter()
         c = self.counters
@@ -129,11 +164,14 @@ class Pipeline:
         if isinstance(item, DecodeError):
             c.decode_errors[item.kind.value] += 1
             return None
-        if not observed:
-            self.seq.update(rec.node, item)
+        if seq_status is None:
+            seq_status = self.seq.update(rec.node, item)
         if isinstance(item, Status):
             c.status_frames += 1
             self.health.update(rec.node, item)
+            return None
+        if not isinstance(item, AccelBlock | Summary1X):  # device info, or a type this runtime does not use
+            c.other_frames += 1
             return None
         c.frames += 1
         flags: list[str] = []
@@ -143,7 +181,7 @@ class Pipeline:
                 onex = one_x(item)
             elif isinstance(item, Summary1X):
                 disp, has_phase = summary_displacement_um(item)
-                onex = OneX(disp, float(item.speed_rad_s), "summary", has_phase)
+                onex = check_one_x(OneX(disp, float(item.speed_rad_s), "summary", has_phase))
         except ValueError:
             flags.append("no_1x")
         t_spec = time.perf_counter()
@@ -156,40 +194,50 @@ class Pipeline:
                 z = self.model.measurement(onex)
             except ValueError:
                 flags.append("missing_channel_or_phase")
-        if is_clipped(item):
+        used = slice(0, self.model.channels_needed)
+        if clipped_channels(item)[used].any():
             flags.append("clipped")
+        if faulty_channels(item)[used].any():
+            flags.append("channel_fault")
         if self.health.is_fault(rec.node):
             flags.append("node_fault")
-        state, alarm, streak = self._filter(rec.node)
+        if seq_status == "duplicate":
+            flags.append("duplicate")
+        node = self._node(rec.node)
+        state, alarm, streak = node.filter, node.alarm, node.streak
         diagnosed = not flags
-        result = None
+        result, shown, updated = None, (state.x, state.P), False
         if diagnosed:
             ood = self.model.out_of_domain(z, onex.speed_rad_s)
             elapsed = decode_s + (time.perf_counter() - t0)
             late = elapsed + self._update_s > self.budget_s
             flags += ood + (["over_budget"] if late else [])
-            t_f = time.perf_counter()
-            state, result = track(state, z, onex.speed_rad_s, self.model, self.cfg, predict_only=bool(ood or late))
-            if result.info is not None:
-                self._update_s += 0.1 * ((time.perf_counter() - t_f) - self._update_s)
-                streak = streak + 1 if result.info.updated else 0
-                if not result.info.updated:
-                    flags.append("outlier")
-                    c.outliers += 1
-                if result.info.clipped:
-                    flags.append("clipped_to_domain")
-            else:
-                c.predict_only += 1
             c.diagnosed += 1
+            if node.grid is not None and not (ood or late):
+                node, shown = self._acquire(node, z, onex.speed_rad_s)
+                state, updated = node.filter, True
+                result = TrackResult(None, None, 1)
+            elif node.grid is not None:
+                c.predict_only += 1
+            else:
+                state, result = self._track(rec, item, state, z, onex.speed_rad_s, bool(ood or late), flags)
+                shown = (state.x, state.P)
+                if result.info is not None:
+                    updated = result.info.updated
+                    # once acquired, a node stays acquired: outliers after a step change are flagged as such
+                    settled = streak >= self.settings.settle_frames
+                    streak = streak + 1 if updated else (streak if settled else 0)
+                else:
+                    c.predict_only += 1
         else:
             for f in flags:
                 c.skipped[f] += 1
-        p = exceed_probability(state.x, state.P, self.model.low, self.model.high, self.alarm_cfg)
-        if streak < self.settings.settle_frames:
+        p = exceed_probability(shown[0], shown[1], self.model.low, self.model.high, self.alarm_cfg)
+        if node.grid is not None or streak < self.settings.settle_frames:
             flags.append("acquiring")
         elif diagnosed:
             alarm = alarm_step(alarm, p, item.seq, self.alarm_cfg)
-        self.filters[rec.node] = (state, alarm, streak)
+        self.nodes[rec.node] = node._replace(filter=state, alarm=alarm, streak=streak)
         t_end = time.perf_counter()
         total_ms = 1e3 * (decode_s + t_end - t0)
         if total_ms > 1e3 * self.budget_s:
@@ -197,17 +245,47 @@ class Pipeline:
             if "over_budget" not in flags:
                 flags.append("over_budget")
         c.latencies_ms.append(total_ms)
-        return self._record(rec, item, onex, z, state, result, p, alarm, diagnosed, flags,
+        return self._record(rec, item, onex, z, shown, result, updated, p, alarm, diagnosed, flags,
                             {"decode": 1e3 * decode_s, "spectrum": 1e3 * (t_spec - t0),
                              "filter": 1e3 * (t_end - t_spec), "total": total_ms})
 
-    def _record(self, rec, item, onex, z, state, result, p, alarm, diagnosed, flags, latency) -> dict:
+    def _acquire(self, node: NodeState, z: np.ndarray, speed: float) -> tuple[NodeState, tuple]:
+        """One frame into the grid posterior; after ``acquire_frames`` frames the filter starts from it."""
+        grid = grid_step(node.grid if node.grid.frames else None, z, speed, self.model, self.grid, self.cfg.sensor_var)
+        shown = grid_moments(grid, self.grid, basin=False)
+        if grid.frames < self.settings.acquire_frames:
+            return node._replace(grid=grid), shown
+        x0, P0 = grid_moments(grid, self.grid, basin=True)
+        return node._replace(filter=initial_state(x0, P0, self.model.p, self.cfg.q_floor), grid=None), shown
+
+    def _track(self, rec, item, state, z, speed, predict_only, flags):
+        """The EKF step, with numerical trouble turned into a flag."""
+        c = self.counters
+        t_f = time.perf_counter()
+        try:
+            state, result = track(state, z, speed, self.model, self.cfg, predict_only=predict_only)
+        except (np.linalg.LinAlgError, FloatingPointError) as err:
+            # numerical trouble (S not positive definite): keep the state, predict only, say so
+            log.warning("node %d seq %d: filter update failed (%s); predict-only", rec.node, item.seq, err)
+            c.filter_errors += 1
+            flags.append("filter_error")
+            return track(state, None, speed, self.model, self.cfg, predict_only=True)
+        if result.info is not None:
+            self._update_s += 0.1 * ((time.perf_counter() - t_f) - self._update_s)
+            if not result.info.updated:
+                flags.append("outlier")
+                c.outliers += 1
+            if result.info.clipped:
+                flags.append("clipped_to_domain")
+        return state, result
+
+    def _record(self, rec, item, onex, z, shown, result, updated, p, alarm, diagnosed, flags, latency) -> dict:
         info = None if result is None else result.info
         one_x_list = []
         if onex is not None:
             for ch, d in enumerate(onex.displacement_um):
-                one_x_list.append({"channel": ch, "amplitude_um": float(abs(d)),
-                                   "phase_deg": float(np.degrees(np.angle(d))) if onex.phase_referenced else None})
+                lag = float(np.degrees(np.mod(-np.angle(d), 2 * np.pi))) if onex.phase_referenced else None
+                one_x_list.append({"channel": ch, "amplitude_um": float(abs(d)), "phase_lag_deg": lag})
         return {
             "type": "estimate",
             "node": rec.node,
@@ -219,13 +297,13 @@ class Pipeline:
             "one_x": one_x_list,
             "measurement_um": None if z is None else [float(v) for v in z],
             "prediction_um": None if result is None or result.h is None else [float(v) for v in result.h],
-            "parameters": parameter_summary(self.model.state_names, self.units, state.x, state.P,
+            "parameters": parameter_summary(self.model.state_names, self.units, shown[0], shown[1],
                                             self.model.low, self.model.high),
             "p_exceed": p,
             "threshold": self.alarm_cfg.threshold,
             "alarm": "alarm" if alarm.active else "ok",
             "diagnosed": diagnosed,
-            "updated": bool(info is not None and info.updated),
+            "updated": bool(updated),
             "nis": None if info is None else float(info.nis),
             "onnx_calls": 0 if result is None else result.iterations,
             "latency_ms": latency,
@@ -244,12 +322,16 @@ class Pipeline:
             "skipped": dict(c.skipped),
             "outliers": c.outliers,
             "status_frames": c.status_frames,
+            "other_frames": c.other_frames,
+            "reboots": self.seq.reboots,
             "decode_errors": dict(c.decode_errors),
             "lost": self.seq.lost,
             "out_of_order": self.seq.out_of_order,
+            "duplicates": self.seq.duplicates,
             "dropped": c.dropped,
             "reconnects": c.reconnects,
             "over_budget": c.over_budget,
+            "filter_errors": c.filter_errors,
             "budget_ms": 1e3 * self.budget_s,
             **latency_percentiles(c.latencies_ms),
         }

@@ -26,7 +26,8 @@ class StreamReceiver:
         if not data:
             return []
         t = time.monotonic()
-        return [Received(self.node, item, t) for item in self.decoder.feed(data)]
+        # a version-2 frame names its node (serial multi-drop); version 1 and errors: the link's node
+        return [Received(getattr(item, "node", self.node) or self.node, item, t) for item in self.decoder.feed(data)]
 
     def reset(self) -> None:
         """Forget a partial frame (after a reconnect)."""

@@ -19,7 +19,9 @@ Two methods, chosen by what the block carries:
   peak at half the found frequency: if one carries at least half the amplitude, the found peak
   may be 2X (a speed sensor counting two pulses per revolution), and the result is flagged.
 
-Acceleration is turned into displacement by dividing by -omega^2 (protocol.accel_to_displacement_um).
+Each channel's 1X is in its own quantity (acceleration, velocity or displacement, protocol
+version 2); protocol.block_one_x_to_displacement_um turns it into displacement with the
+channel's group delay removed (acceleration: divided by -omega^2).
 """
 
 from __future__ import annotations
@@ -31,9 +33,9 @@ import numpy as np
 
 from firmware_protocol import AccelBlock
 
-from .protocol import accel_to_displacement_um, acceleration, edge_times_s
+from .protocol import block_one_x_to_displacement_um, channel_values, edge_times_s
 
-__all__ = ["OneX", "one_x", "synchronous_1x", "fft_1x"]
+__all__ = ["OneX", "one_x", "check_one_x", "synchronous_1x", "fft_1x", "MIN_FFT_SAMPLES"]
 
 SEARCH_FRAC = 0.05
 """Half-width of the 1X search band around the reported speed, fraction of it."""
@@ -43,6 +45,8 @@ BAND_FRAC = 0.02
 BAND_MIN_BINS = 4
 MIN_PEAK_SNR = 10.0
 """Band power over (bins x median bin power) below which no 1X is declared found."""
+MIN_FFT_SAMPLES = 64
+"""Shortest block the FFT path analyses (a Hann window of fewer samples is mostly taper)."""
 HARMONIC_RATIO = 0.5
 """A half-frequency peak with at least this fraction of the found amplitude flags 'harmonic_ambiguous'."""
 
@@ -52,7 +56,7 @@ class OneX:
     """The 1X of one frame."""
 
     displacement_um: np.ndarray
-    """(channels,) complex128, 1X displacement, micrometres 0-peak (phase convention: protocol.py)."""
+    """(channels,) complex128, 1X displacement, micrometres 0-peak (phasor convention: protocol.py)."""
     speed_rad_s: float
     """Rotor speed the 1X belongs to, rad/s."""
     method: str
@@ -64,28 +68,32 @@ class OneX:
 
 
 def synchronous_1x(acc: np.ndarray, fs: float, edges_s: np.ndarray) -> tuple[np.ndarray, float]:
-    """(complex 1X acceleration (C,) m/s^2, speed rad/s) from samples between keyphasor edges.
+    """(complex 1X (C,) in the channels' unit, speed rad/s) from samples between keyphasor edges.
 
-    acc : (N, C) float, m/s^2; fs : sample rate, Hz; edges_s : (E >= 2,) edge times after the
-    first sample, s, strictly increasing.
+    acc : (N, C) float, each channel's SI unit; fs : sample rate, Hz; edges_s : (E >= 2,) edge
+    times after the first sample, s, strictly increasing.
+
+    Within revolution k the angle is linear, theta = 2 pi (k + (t - t_k) / (t_{k+1} - t_k)), so
+    each sample's d theta is 2 pi / (fs (t_{k+1} - t_k)) (the midpoint rule), the first and last
+    sample's cut at t0 and t1.
     """
     n = acc.shape[0]
-    t = np.arange(n) / fs
-    t0, t1 = edges_s[0], edges_s[-1]
+    t0, t1 = float(edges_s[0]), float(edges_s[-1])
     revs = edges_s.size - 1
-    # the samples inside [t0, t1]
     i0, i1 = int(math.ceil(t0 * fs)), min(int(math.floor(t1 * fs)), n - 1)
     if i1 - i0 < 4:
         raise ValueError("fewer than 4 samples between the first and last keyphasor edge")
-    theta_edges = 2.0 * math.pi * np.arange(edges_s.size)
-    tt = t[i0 : i1 + 1]
-    theta = np.interp(tt, edges_s, theta_edges)
-    # d theta of each sample: midpoint rule on the angle grid, the ends clipped to [0, 2 pi R]
-    mid = np.interp(np.concatenate(([t0], 0.5 * (tt[1:] + tt[:-1]), [t1])), edges_s, theta_edges)
-    dtheta = np.diff(mid)
-    x = (acc[i0 : i1 + 1].T * (np.exp(-1j * theta) * dtheta)).sum(axis=1) / (math.pi * revs)
-    speed = 2.0 * math.pi * revs / (t1 - t0)
-    return x, speed
+    tt = np.arange(i0, i1 + 1) / fs
+    k = np.clip(np.searchsorted(edges_s, tt, side="right") - 1, 0, revs - 1)
+    period = edges_s[k + 1] - edges_s[k]
+    theta = 2.0 * math.pi * (k + (tt - edges_s[k]) / period)
+    dtheta = (2.0 * math.pi / fs) / period
+    # the end samples cover only [t0, t_i0 + dt/2] and [t_i1 - dt/2, t1]
+    dtheta[0] *= (tt[0] - t0) * fs + 0.5
+    dtheta[-1] *= (t1 - tt[-1]) * fs + 0.5
+    seg = acc[i0 : i1 + 1]
+    x = (np.cos(theta) * dtheta) @ seg - 1j * ((np.sin(theta) * dtheta) @ seg)
+    return x / (math.pi * revs), 2.0 * math.pi * revs / (t1 - t0)
 
 
 def _band_energy(power: np.ndarray, k: int, half: int) -> tuple[float, float]:
@@ -99,12 +107,14 @@ def _band_energy(power: np.ndarray, k: int, half: int) -> tuple[float, float]:
 def fft_1x(
     acc: np.ndarray, fs: float, reported_speed_rad_s: float
 ) -> tuple[np.ndarray, float, tuple[str, ...]]:
-    """(complex 1X acceleration (C,) m/s^2, speed rad/s, flags) by windowed FFT near the reported speed.
+    """(complex 1X (C,) in the channels' unit, speed rad/s, flags) by windowed FFT near the reported speed.
 
-    acc : (N, C) float, m/s^2. The amplitude and centroid are taken on the channel sum of
+    acc : (N, C) float, each channel's SI unit. The amplitude and centroid are taken on the channel sum of
     band powers for the frequency, per channel for the amplitude.
     """
     n = acc.shape[0]
+    if n < MIN_FFT_SAMPLES:
+        raise ValueError(f"block of {n} samples < {MIN_FFT_SAMPLES}: too short for the FFT 1X")
     w = np.hanning(n)
     spec = np.fft.rfft((acc - acc.mean(axis=0)) * w[:, None], axis=0)  # (n//2+1, C)
     power = (spec.real**2 + spec.imag**2).sum(axis=1)
@@ -138,13 +148,20 @@ def one_x(block: AccelBlock) -> OneX:
 
     ValueError when neither is possible (no edges and no reported speed, a speed above Nyquist).
     """
-    acc = acceleration(block)
+    values = channel_values(block)
     fs = float(block.sample_rate_hz)
     edges = edge_times_s(block)
     if edges is not None and edges.size >= 2:
-        x_acc, speed = synchronous_1x(acc, fs, edges)
-        return OneX(accel_to_displacement_um(x_acc, speed), speed, "synchronous", True)
+        x, speed = synchronous_1x(values, fs, edges)
+        return check_one_x(OneX(block_one_x_to_displacement_um(block, x, speed, True), speed, "synchronous", True))
     if block.speed_rad_s is None or not block.speed_rad_s > 0:
         raise ValueError("block has neither two keyphasor edges nor a reported speed: no 1X")
-    x_acc, speed, flags = fft_1x(acc, fs, float(block.speed_rad_s))
-    return OneX(accel_to_displacement_um(x_acc, speed), speed, "fft", False, flags)
+    x, speed, flags = fft_1x(values, fs, float(block.speed_rad_s))
+    return check_one_x(OneX(block_one_x_to_displacement_um(block, x, speed, False), speed, "fft", False, flags))
+
+
+def check_one_x(r: OneX) -> OneX:
+    """``r``, or ValueError when numerical trouble left it non-finite (it must never reach the filter)."""
+    if not (np.all(np.isfinite(r.displacement_um)) and math.isfinite(r.speed_rad_s) and r.speed_rad_s > 0):
+        raise ValueError("the 1X or its speed is not finite and positive")
+    return r

@@ -88,10 +88,13 @@ class SerialLink(Link):
         if self._ser is None:
             raise TransportError(f"serial port {self.port} is not open")
         try:
+            # wait up to `timeout` for the first byte, then take whatever else is there without
+            # waiting (in_waiting is not a byte count on every URL handler: socket:// says 0 or 1)
             self._ser.timeout = timeout
-            data = self._ser.read(max(1, self._ser.in_waiting))
-            if data and self._ser.in_waiting:
-                data += self._ser.read(self._ser.in_waiting)
+            data = self._ser.read(1)
+            if data:
+                self._ser.timeout = 0
+                data += self._ser.read(READ_CHUNK)
         except (serial.SerialException, OSError, TypeError) as err:
             # pyserial raises TypeError from a closed fd on some platforms when the device vanishes
             raise LinkLost(f"serial port {self.port}: {err}") from err
@@ -195,7 +198,8 @@ class CanLink(Link):
         while True:
             msg = self._reader.get_message(timeout=0.0 if out else max(0.0, min(0.01, deadline - time.monotonic())))
             if msg is not None:
-                if not msg.is_error_frame and not msg.is_remote_frame:
+                # classic-CAN trains only: ISO-TP's FD frames reach the stacks through the notifier
+                if not (msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd):
                     out.append(("can", msg.arbitration_id, bytes(msg.data)))
                 continue
             for node, stack in self._stacks:

@@ -177,7 +177,7 @@ def test_python_can_virtual_bus_with_1x_summaries(tmp_path, model):
                 w = rng.uniform(1000, 3500)
                 amp_um, _ = model.predict(TRUTH, w)
                 amp_acc = amp_um * 1e-6 * w**2 + rng.normal(0, 1e-3, 2)
-                s = Summary1X(k, k * 800_000, amp_acc, rng.uniform(0, 6, 2), w, version=1)
+                s = Summary1X(k, k * 800_000, amp_acc, rng.uniform(0, 6, 2), w, window_s=0.8, node=2)
                 for m in frame_to_can(s, node_id=2):
                     bus.send(can.Message(arbitration_id=m.arbitration_id, data=m.data, is_extended_id=False))
                 time.sleep(0.005)
@@ -191,3 +191,167 @@ def test_python_can_virtual_bus_with_1x_summaries(tmp_path, model):
     s = _check(lines, frames=20)
     assert {r["node"] for r in lines if r["type"] == "estimate"} == {2}
     assert s["decode_errors"] == {}
+
+
+def test_blocks_over_iso_tp_on_a_virtual_can_fd_bus(tmp_path, blocks):
+    import can
+
+    from firmware_protocol import encode_frame
+    from firmware_protocol.isotp_link import make_isotp_stack
+
+    out = tmp_path / "out.jsonl"
+    channel = f"edge-fd-{os.getpid()}"
+    runners, result = [], {}
+
+    def run():
+        result["rc"] = cli.main(["--can-interface", "virtual", "--can-channel", channel, "--can-fd", "--can-nodes", "3",
+                                 "--output", str(out), "--max-frames", "3"], runner_hook=runners.append)
+
+    t = threading.Thread(target=run)
+    t.start()
+    try:
+        time.sleep(1.0)
+        with can.Bus(interface="virtual", channel=channel, fd=True) as bus:
+            notifier = can.Notifier(bus, [])
+            stack = make_isotp_stack(bus, notifier, 3, "sensor")
+            stack.start()
+            try:
+                for b in blocks[:3]:
+                    stack.send(encode_frame(b))
+                    deadline = time.monotonic() + 20
+                    while stack.transmitting() and time.monotonic() < deadline:
+                        time.sleep(0.01)
+                t.join(timeout=30)
+            finally:
+                stack.stop()
+                notifier.stop()
+    finally:
+        if t.is_alive():
+            runners[0].stop()
+            t.join()
+    assert result["rc"] == 0
+    lines = _lines(out)
+    est = [r for r in lines if r["type"] == "estimate"]
+    assert len(est) == 3 and {r["node"] for r in est} == {3} and all(r["method"] == "synchronous" for r in est)
+
+
+def _start(port: str, out: Path, *extra: str) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.Popen([sys.executable, "-m", "edge_runtime.cli", "--port", port, "--output", str(out), *extra],
+                            stderr=subprocess.PIPE, text=True, env=env)
+
+
+def _wait_lines(out: Path, n: int, timeout: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and (not out.exists() or len(out.read_text().splitlines()) < n):
+        time.sleep(0.1)
+
+
+def test_wait_for_port_then_survive_the_device_going_away(tmp_path, blocks):
+    # the port appears only after start-up (a USB adapter plugged in late), then is unplugged
+    link = tmp_path / "ttyEDGE"
+    out = tmp_path / "out.jsonl"
+    proc = _start(str(link), out, "--wait-for-port")
+    master, slave = os.openpty()
+    try:
+        time.sleep(1.5)
+        assert proc.poll() is None  # still waiting, not exited with code 3
+        os.symlink(os.ttyname(slave), link)
+        time.sleep(1.5)
+        for b in blocks[:5]:
+            os.write(master, encode_wire(b))
+        _wait_lines(out, 5)
+        os.close(master)  # the device goes away: reads fail, edge-diag reconnects with backoff
+        master = None
+        time.sleep(1.5)
+        assert proc.poll() is None
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        if master is not None:
+            os.close(master)
+        os.close(slave)
+    assert proc.returncode == 0, err
+    lines = _lines(out)
+    assert lines[-1]["exit_reason"] == "SIGTERM" and lines[-1]["frames"] == 5 and lines[-1]["reconnects"] >= 1
+    assert "waiting for" in err and "link lost" in err
+
+
+def test_socket_url(tmp_path, blocks):
+    import socket
+
+    server = socket.create_server(("127.0.0.1", 0))
+    port = server.getsockname()[1]
+
+    def serve():
+        conn, _ = server.accept()
+        with conn:
+            time.sleep(0.5)  # pyserial's socket:// discards what is waiting when it opens
+            for b in blocks[:6]:
+                conn.sendall(encode_wire(b))
+            time.sleep(2.0)
+
+    t = threading.Thread(target=serve, daemon=True)
+    t.start()
+    out = tmp_path / "out.jsonl"
+    rc = cli.main(["--port", f"socket://127.0.0.1:{port}", "--output", str(out), "--max-frames", "6",
+                   "--idle-exit", "10"])
+    server.close()
+    assert rc == 0
+    s = _check(_lines(out), frames=6)
+    assert s["exit_reason"] == "max_frames"
+
+
+def test_sigint_while_waiting_for_the_port_is_a_normal_stop(tmp_path):
+    out = tmp_path / "out.jsonl"
+    proc = _start(str(tmp_path / "never"), out, "--wait-for-port")
+    try:
+        time.sleep(1.5)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert _lines(out)[-1]["exit_reason"] == "SIGINT" and _lines(out)[-1]["frames"] == 0
+
+
+def test_slcan_adapter_on_a_pty(tmp_path, model):
+    # the pty's other end plays an slcan (LAWICEL) USB adapter: edge-diag opens it, then reads 't' frames
+    import tty
+
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    out = tmp_path / "out.jsonl"
+    runners, result = [], {}
+
+    def run():
+        result["rc"] = cli.main(["--can-interface", "slcan", "--can-channel", f"{os.ttyname(slave)}@115200",
+                                 "--can-bitrate", "500000", "--output", str(out), "--max-frames", "8"],
+                                runner_hook=runners.append)
+
+    t = threading.Thread(target=run)
+    t.start()
+    try:
+        time.sleep(1.5)
+        rng = np.random.default_rng(3)
+        for k in range(8):
+            w = rng.uniform(1000, 3500)
+            amp_acc = model.predict(TRUTH, w)[0] * 1e-6 * w**2
+            s = Summary1X(k, k * 800_000, amp_acc, rng.uniform(0, 6, 2), w, window_s=0.8, node=1)
+            for m in frame_to_can(s, node_id=1):
+                os.write(master, f"t{m.arbitration_id:03X}{len(m.data)}{m.data.hex().upper()}\r".encode())
+            time.sleep(0.01)
+        t.join(timeout=30)
+    finally:
+        if t.is_alive():
+            runners[0].stop()
+            t.join()
+        os.close(master)
+        os.close(slave)
+    assert result["rc"] == 0
+    est = [r for r in _lines(out) if r["type"] == "estimate"]
+    assert len(est) == 8 and {r["node"] for r in est} == {1}
