@@ -77,7 +77,8 @@ def test_faults_are_counted_and_tracking_recovers(tmp_path):
     # every frame that never arrived is a gap in seq; a reordered frame adds at most two more
     gaps = n("drop") + n("bitflip") + n("truncate") + n("stall_lost") + n("reopen_lost")
     assert gaps <= s["lost"] <= gaps + 2 * n("reorder"), (s["lost"], gaps)
-    assert s["out_of_order"] == n("duplicate") + n("reorder")
+    # a frame sent twice is a duplicate (same seq, not diagnosed twice); one held back arrives out of order
+    assert s["duplicates"] == n("duplicate") and s["out_of_order"] == n("reorder")
     assert s["reconnects"] >= 1
     faulty = {t["seq"] for t in run.truth if t["type"] == "block" and 40.0 <= t["t_emit_s"] < 44.0}
     skipped = {e["seq"] for e in run.estimates if "node_fault" in e["flags"]}
