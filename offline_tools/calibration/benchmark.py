@@ -4,12 +4,16 @@ The posterior: configuration (c) (sensor noise + BVS-corrected ensemble variance
 noise level, the synthetic run-up of the calibration config. Both samplers get the same
 log-likelihood (the same ensemble weights and BVS factors; pymcmcstat's side evaluates them
 with numpy in its own virtual environment, because pymcmcstat needs numpy<2 and scipy<1.12),
-the same starting points, the same initial proposal covariance and the same chain lengths;
-both evaluate the ensemble on one CPU thread (onnxruntime here, numpy with one BLAS thread there)
-unless `--device` puts ours on a torch device (a GPU), which the result records.
+the same starting points, the same initial proposal covariance, the same chain lengths and the
+same kernel in each phase (burn-in: two-stage DRAM with our windowed adaptation; kept phase:
+random-walk Metropolis with the final burn-in covariance, one evaluation per iteration; see
+pymcmcstat_reference.py); both evaluate the ensemble on one CPU thread (onnxruntime here, numpy
+with one BLAS thread there) unless `--device` puts ours on a torch device (a GPU), which the
+result records.
 Reported: ESS per second (bulk ESS from arviz, the smallest over parameters, summed over
-chains' pooled draws, over the sampler's wall time), the largest difference of posterior
-means in posterior standard deviations, and our R-hat.
+chains' pooled draws, over the sampler's wall time), log-density evaluations per iteration in
+each phase, the difference of posterior means in posterior standard deviations and in Monte
+Carlo standard errors (the agreement check), and both samplers' R-hat.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from ..physics.rotor_model import PARAMETER_NAMES
-from .diagnostics import diagnose
+from .diagnostics import diagnose, mean_agreement
 from .experiment import (
     INITIAL_PROPOSAL_VAR,
     calibrate_once,
@@ -52,7 +56,7 @@ def ensure_reference_venv(path: Path, log=print) -> Path:
     return py
 
 
-def _problem_npz(path: Path, model, bvs, like: RunupLikelihood, starts_u, cov_u, n_burn, n_keep) -> None:
+def _problem_npz(path: Path, model, bvs, like: RunupLikelihood, starts_u, cov_u, cfg, seed: int) -> None:
     to = lambda t: t.detach().cpu().numpy()  # noqa: E731
     pri = like.priors
     width = pri.high - pri.low
@@ -70,8 +74,13 @@ def _problem_npz(path: Path, model, bvs, like: RunupLikelihood, starts_u, cov_u,
         "high": pri.high,
         "starts": pri.from_unit(starts_u),
         "cov0": cov_u * np.outer(width, width),
-        "n_burn": np.array(n_burn),
-        "n_keep": np.array(n_keep),
+        "n_burn": np.array(cfg.n_burn),
+        "n_keep": np.array(cfg.n_keep),
+        "adapt_interval": np.array(cfg.adapt_interval),
+        "dr_scale": np.array(cfg.dr_scale),
+        "adapt_window": np.array(cfg.adapt_window),
+        "eps": np.array(cfg.dram_settings().eps),
+        "seed": np.array(seed),
     }
     for i, (W, b) in enumerate(zip(model.weights, model.biases, strict=True)):
         arrays[f"W{i}"], arrays[f"b{i}"] = to(W), to(b)
@@ -91,8 +100,19 @@ def run_benchmark(
     rng = np.random.default_rng(cfg.seed + 1)
     starts = dispersed_starts(like, cfg.chains, rng, cfg.start_candidates)  # both samplers start here
 
+    # evaluations (points inside the prior box, as pymcmcstat's count) at the end of burn-in:
+    # progress comes every 1000 iterations, so this is exact when n_burn is a multiple of 1000
+    c = cfg.chains
+    done, at_burn_end = [0], {0: c} if n_burn == 0 else {}
+
+    def snapshot(n: int, info: dict) -> None:
+        done[0] += n
+        if done[0] == n_burn:
+            at_burn_end[0] = like.evaluations
+
+    like.evaluations = 0
     t0 = time.perf_counter()
-    ours = calibrate_once(like, cfg, rng, x0=starts)
+    ours = calibrate_once(like, cfg, rng, progress=snapshot, x0=starts)
     ours_wall = time.perf_counter() - t0
     ours_theta = cfg.priors.from_unit(ours.samples)
     conv = diagnose(ours_theta, PARAMETER_NAMES, ess_min=100)
@@ -102,23 +122,25 @@ def run_benchmark(
     with tempfile.TemporaryDirectory() as tmp:
         prob, res = Path(tmp) / "problem.npz", Path(tmp) / "result.npz"
         cov_u = INITIAL_PROPOSAL_VAR * np.eye(len(PARAMETER_NAMES))
-        _problem_npz(prob, model, bvs, like, starts, cov_u, n_burn, n_keep)
+        _problem_npz(prob, model, bvs, like, starts, cov_u, cfg, cfg.seed + 2)
         t0 = time.perf_counter()
         # one BLAS thread, as our side: multithreaded OpenBLAS on small matmuls was 10-100x slower here
         one = {k: "1" for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
         subprocess.run([str(py), str(script), str(prob), str(res)], check=True, env={**os.environ, **one})
         ref_total = time.perf_counter() - t0
         r = np.load(res)
-        ref_theta, ref_walls = r["chains"], r["walls"]
+        ref_theta, ref_walls, ref_evals = r["chains"], r["walls"], r["evaluations"]  # (c, 2): burn-in, kept
     ref_conv = diagnose(ref_theta, PARAMETER_NAMES, ess_min=100)
     ref_wall = float(ref_walls.sum())
+    # both count each start once (the reference once per phase); per iteration of all chains
+    ours_burn = at_burn_end[0] - c if at_burn_end else None
+    ours_keep = like.evaluations - at_burn_end[0] if at_burn_end else None
+    ref_burn, ref_keep = ref_evals[:, 0].sum() - c * (n_burn > 0), ref_evals[:, 1].sum() - c
 
     ours_ess = float(np.min(conv.ess_bulk))
     ref_ess = float(np.min(ref_conv.ess_bulk))
-    pooled_o = ours_theta.reshape(-1, 4)
-    pooled_r = ref_theta.reshape(-1, 4)
-    sd = 0.5 * (pooled_o.std(axis=0) + pooled_r.std(axis=0))
-    diff = np.abs(pooled_o.mean(axis=0) - pooled_r.mean(axis=0)) / sd
+    agree = mean_agreement(ours_theta, ref_theta, PARAMETER_NAMES)
+    per_iter = lambda e, n: float(e) / (n * c) if n and e is not None else None  # noqa: E731
     return {
         "chains": cfg.chains,
         "n_burn": n_burn,
@@ -134,11 +156,13 @@ def run_benchmark(
         "ours_ess_per_s": ours_ess / ours_wall,
         "ref_ess_per_s": ref_ess / ref_wall,
         "ess_per_s_ratio": (ours_ess / ours_wall) / (ref_ess / ref_wall),
-        "max_mean_diff_in_sd": float(diff.max()),
-        "mean_diff_in_sd": dict(zip(PARAMETER_NAMES, diff.tolist(), strict=True)),
+        "ours_evaluations_per_iteration": {
+            "burn_in": per_iter(ours_burn, n_burn),
+            "kept": per_iter(ours_keep, n_keep),
+        },
+        "ref_evaluations_per_iteration": {"burn_in": per_iter(ref_burn, n_burn), "kept": per_iter(ref_keep, n_keep)},
+        **agree,
         "ours_rhat_max": float(conv.rhat.max()),
         "ref_rhat_max": float(ref_conv.rhat.max()),
         "ours_iterations_per_s": ours.iterations_per_s,
-        "ours_mean": pooled_o.mean(axis=0).tolist(),
-        "ref_mean": pooled_r.mean(axis=0).tolist(),
     }

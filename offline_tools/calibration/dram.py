@@ -183,6 +183,7 @@ class DramResult:
     accept_burn: np.ndarray  # (c,) total acceptance (stage 1 or 2) during burn-in
     accept_dr: np.ndarray  # (c,) share of second-stage tries accepted during burn-in
     accept_keep: np.ndarray  # (c,) acceptance after burn-in
+    dr_tries: np.ndarray  # (c,) second-stage tries during burn-in, i.e. its extra log-density evaluations
     final_cov: np.ndarray  # (c, d, d)
     wall_s: float
     iterations: int
@@ -247,6 +248,7 @@ def sample(
         accept_burn=a_burn / max(n_b, 1),
         accept_dr=np.divide(a_dr, t_dr, out=np.zeros(c), where=t_dr > 0),
         accept_keep=a_keep / max(n_k, 1),
+        dr_tries=t_dr,
         final_cov=np.einsum("cij,ckj->cik", state.chol, state.chol),
         wall_s=wall,
         iterations=it,
