@@ -11,7 +11,8 @@ pymcmcstat_reference.py); both evaluate the ensemble on one CPU thread (onnxrunt
 with one BLAS thread there) unless `--device` puts ours on a torch device (a GPU), which the
 result records.
 Reported: ESS per second (bulk ESS from arviz, the smallest over parameters, summed over
-chains' pooled draws, over the sampler's wall time), log-density evaluations per iteration in
+chains' pooled draws, over the sampler's wall time; and over its CPU time, which a machine shared
+with other jobs inflates much less), log-density evaluations per iteration in
 each phase, the difference of posterior means in posterior standard deviations and in Monte
 Carlo standard errors (the agreement check), and both samplers' R-hat.
 """
@@ -90,9 +91,21 @@ def _problem_npz(path: Path, model, bvs, like: RunupLikelihood, starts_u, cov_u,
 
 
 def run_benchmark(
-    spec, solver, predict, model, bvs, cfg, ref_venv: Path, n_burn=20_000, n_keep=20_000, log=print, device="onnx"
+    spec,
+    solver,
+    predict,
+    model,
+    bvs,
+    cfg,
+    ref_venv: Path,
+    n_burn=20_000,
+    n_keep=20_000,
+    log=print,
+    device="onnx",
+    keep_files: Path | None = None,
 ) -> dict:
-    """Run both samplers and compare (see module docstring)."""
+    """Run both samplers and compare (see module docstring). `keep_files`: a directory that keeps
+    the reference's problem.npz and result.npz (to rerun the reference alone on the same problem)."""
     cfg = with_lengths(cfg, n_burn, n_keep)
     noise = min(cfg.noise_levels_um)
     y = synthetic_runup(solver, cfg.truth, cfg.speeds, noise, np.random.default_rng(cfg.seed))
@@ -111,16 +124,18 @@ def run_benchmark(
             at_burn_end[0] = like.evaluations
 
     like.evaluations = 0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     ours = calibrate_once(like, cfg, rng, progress=snapshot, x0=starts)
-    ours_wall = time.perf_counter() - t0
+    ours_wall, ours_cpu = time.perf_counter() - t0, time.process_time() - c0
     ours_theta = cfg.priors.from_unit(ours.samples)
     conv = diagnose(ours_theta, PARAMETER_NAMES, ess_min=100)
 
     py = ensure_reference_venv(ref_venv, log)
     script = Path(__file__).with_name("pymcmcstat_reference.py")
     with tempfile.TemporaryDirectory() as tmp:
-        prob, res = Path(tmp) / "problem.npz", Path(tmp) / "result.npz"
+        files = Path(keep_files) if keep_files else Path(tmp)
+        files.mkdir(parents=True, exist_ok=True)
+        prob, res = files / "problem.npz", files / "result.npz"
         cov_u = INITIAL_PROPOSAL_VAR * np.eye(len(PARAMETER_NAMES))
         _problem_npz(prob, model, bvs, like, starts, cov_u, cfg, cfg.seed + 2)
         t0 = time.perf_counter()
@@ -130,6 +145,7 @@ def run_benchmark(
         ref_total = time.perf_counter() - t0
         r = np.load(res)
         ref_theta, ref_walls, ref_evals = r["chains"], r["walls"], r["evaluations"]  # (c, 2): burn-in, kept
+        ref_cpu = float(r["cpu"].sum())
     ref_conv = diagnose(ref_theta, PARAMETER_NAMES, ess_min=100)
     ref_wall = float(ref_walls.sum())
     # both count each start once (the reference once per phase); per iteration of all chains
@@ -156,6 +172,9 @@ def run_benchmark(
         "ours_ess_per_s": ours_ess / ours_wall,
         "ref_ess_per_s": ref_ess / ref_wall,
         "ess_per_s_ratio": (ours_ess / ours_wall) / (ref_ess / ref_wall),
+        "ours_cpu_s": ours_cpu,
+        "ref_cpu_s": ref_cpu,
+        "ess_per_cpu_s_ratio": (ours_ess / ours_cpu) / (ref_ess / ref_cpu),
         "ours_evaluations_per_iteration": {
             "burn_in": per_iter(ours_burn, n_burn),
             "kept": per_iter(ours_keep, n_keep),

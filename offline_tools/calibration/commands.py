@@ -1,4 +1,5 @@
-"""Stage 2b commands, the clearance calibration: `calibrate` (seed Exp. 2.2), `calibration-report`, `bench dram`."""
+"""Stage 2b commands, the clearance calibration: `calibrate` (seed Exp. 2.2), `calibration-report`,
+`calibration-modes` (the minor mode's log-density gap), `bench dram`."""
 
 from __future__ import annotations
 
@@ -18,6 +19,51 @@ __all__ = ["add_commands", "add_bench_args", "BENCHMARKS", "run_bench"]
 
 BENCHMARKS = {"dram": "our DRAM vs pymcmcstat"}
 
+
+def _cmd_calibration_modes(args: argparse.Namespace) -> int:
+    from ..physics.rotor_model import load_model
+    from ..physics.solver import ImbalanceSolver
+    from ..uncertainty.experiment import load_calibrators
+    from .experiment import synthetic_runup
+    from .likelihood import VARIANCE_MODES, RunupLikelihood, load_calibration_config
+    from .modes import mode_gap
+
+    cfg = load_calibration_config(args.config)
+    solver = ImbalanceSolver(load_model(args.model))
+    predict, _, model = surrogate_predictor(args.de, args.device)
+    bvs = load_calibrators(Path(args.bvs or Path(args.de) / "bvs.json"))
+    modes = tuple(args.modes.split(",")) if args.modes else VARIANCE_MODES
+    runs = {}
+    noise_levels = [float(v) for v in args.noise.split(",")] if args.noise else cfg.noise_levels_um
+    for k, noise in enumerate(noise_levels):  # the data `calibrate` with the same --noise draws
+        y = synthetic_runup(
+            solver,
+            cfg.truth,
+            cfg.speeds,
+            noise,
+            np.random.default_rng(np.random.SeedSequence(cfg.seed, spawn_key=(k,))),
+        )
+        for j, mode in enumerate(modes):
+            like = RunupLikelihood(predict, cfg.speeds, y, noise, cfg.priors, mode, bvs)
+            rng = np.random.default_rng(np.random.SeedSequence(cfg.seed, spawn_key=(k, 100 + j)))
+            runs[f"noise{noise:g}_{mode}"] = gap = mode_gap(like, rng, args.n_draws)
+            print(f"noise {noise} um, {mode}: gap {gap['logp_gap']:.1f}", file=sys.stderr)
+    gaps = [r["logp_gap"] for r in runs.values()]
+    result = {
+        "runs": runs,
+        "logp_gap_min": min(gaps),
+        "logp_gap_max": max(gaps),
+        "all_separate": all(r["separate_minor_mode"] for r in runs.values()),
+        "surrogate": str(args.de),
+        "surrogate_weights_sha256": getattr(model, "metadata", {}).get("weights_sha256"),
+        "config": str(args.config),
+        "command": " ".join(["offline-tools", *sys.argv[1:]]),
+    }
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
+    emit_json({k: v for k, v in result.items() if k != "runs"})
+    return 0
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
@@ -125,7 +171,7 @@ def _cmd_calibration_report(args: argparse.Namespace) -> int:
 
 
 def add_commands(sub) -> None:
-    """Register `calibrate` and `calibration-report`."""
+    """Register `calibrate`, `calibration-report` and `calibration-modes`."""
     from .likelihood import VARIANCE_MODES
 
     c = sub.add_parser("calibrate", help="DRAM calibration of the clearances from a run-up: seed Exp. 2.2")
@@ -147,6 +193,18 @@ def add_commands(sub) -> None:
     r.add_argument("--figures", help="also draw one marginal-KDE figure per noise level into this directory")
     r.set_defaults(func=_cmd_calibration_report)
 
+    m = sub.add_parser("calibration-modes", help="log-density gap between the posterior's main and minor modes")
+    model_arg(m)
+    m.add_argument("--de", required=True, help="trained deep-ensemble directory")
+    m.add_argument("--bvs", help="BVS calibrators (default <de>/bvs.json, written by `uq`)")
+    m.add_argument("--config", default=str(DEFAULT_CONFIG), help="priors, truth, run-up, noise (TOML)")
+    m.add_argument("--modes", help=f"comma-separated subset of {','.join(VARIANCE_MODES)}")
+    m.add_argument("--noise", help="comma-separated noise levels in um (default: the config's), as `calibrate`")
+    m.add_argument("--n-draws", type=int, default=20_000, help="uniform prior draws per basin before the local search")
+    m.add_argument("--out", help="JSON file for the per-run optima")
+    m.add_argument("--device", default="onnx", help=DEVICE_HELP)
+    m.set_defaults(func=_cmd_calibration_modes)
+
 
 def add_bench_args(b: argparse.ArgumentParser) -> None:
     """Flags of `bench dram` (`--de` and `--model` are the shared bench parser's)."""
@@ -156,6 +214,7 @@ def add_bench_args(b: argparse.ArgumentParser) -> None:
     b.add_argument("--n-burn", type=int, default=5000, help="dram: burn-in per chain, both samplers")
     b.add_argument("--n-keep", type=int, default=5000, help="dram: kept draws per chain, both samplers")
     b.add_argument("--device", default="onnx", help="dram: our sampler's surrogate: " + DEVICE_HELP)
+    b.add_argument("--keep-files", help="dram: keep the reference's problem.npz and result.npz in this directory")
 
 
 def run_bench(args: argparse.Namespace) -> int:
@@ -184,6 +243,7 @@ def run_bench(args: argparse.Namespace) -> int:
         n_keep=args.n_keep,
         log=lambda m: print(m, file=sys.stderr),
         device=args.device,
+        keep_files=Path(args.keep_files) if args.keep_files else None,
     )
     emit_json(result)
     return 0

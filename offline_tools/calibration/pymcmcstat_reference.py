@@ -157,13 +157,13 @@ def main(problem_path: str, result_path: str) -> int:
         mc.simulation_options.define_simulation_options(**options, save_to_json=False, save_to_txt=False)
         if adaptation is not None:
             mc._sampling_methods.adaptation = adaptation
-        e0, t0 = evaluations[0], time.perf_counter()
+        e0, t0, c0 = evaluations[0], time.perf_counter(), time.process_time()
         mc.run_simulation()
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         res = mc.simulation_results.results
         R = np.asarray(res["R"])
         outside = int(round(res["rejected_outside_bounds"] * nsimu))  # iterations rejected without evaluation
-        return np.asarray(res["chain"]), R.T @ R, wall, evaluations[0] - e0, outside
+        return np.asarray(res["chain"]), R.T @ R, (wall, cpu), evaluations[0] - e0, outside
 
     chains, walls, evals, outside = [], [], [], []
     for c in range(starts.shape[0]):
@@ -172,18 +172,20 @@ def main(problem_path: str, result_path: str) -> int:
             burn, cov, wall_b, ev_b, out_b = run(starts[c], cov0, n_burn + 1, "dram", seed + 2 * c, adapt)
             x_end = burn[-1]
         else:
-            x_end, cov, wall_b, ev_b, out_b = starts[c], cov0, 0.0, 0, 0
+            x_end, cov, wall_b, ev_b, out_b = starts[c], cov0, (0.0, 0.0), 0, 0
         keep, _, wall_k, ev_k, out_k = run(x_end, cov, n_keep + 1, "mh", seed + 2 * c + 1)
         chains.append(keep[1:])
-        walls.append([wall_b, wall_k])
+        walls.append([wall_b, wall_k])  # (wall, cpu) each
         evals.append([ev_b, ev_k])
         outside.append([out_b, out_k])
-    # per chain and phase (burn-in, kept): wall time s, log-likelihood evaluations (the start's
-    # included), iterations rejected because the proposal left the prior box (not evaluated)
+    # per chain and phase (burn-in, kept): wall and CPU time s, log-likelihood evaluations (the
+    # start's included), iterations rejected because the proposal left the prior box (not evaluated)
+    times = np.array(walls)  # (chains, 2 phases, [wall, cpu])
     np.savez(
         result_path,
         chains=np.stack(chains),
-        walls=np.array(walls),
+        walls=times[..., 0],
+        cpu=times[..., 1],
         evaluations=np.array(evals),
         outside=np.array(outside),
     )

@@ -137,6 +137,7 @@ def test_reference_kept_phase_is_one_stage_metropolis(tmp_path):
     subprocess.run(cmd, check=True, env=env, timeout=300)
     r = np.load(tmp_path / "r.npz")
     assert r["chains"].shape == (2, n_keep, 4)
+    assert r["cpu"].shape == r["walls"].shape == (2, 2) and np.all(r["cpu"] > 0)
     # (chains, [burn-in, kept]); each phase evaluates its start once; a proposal outside the box
     # is rejected without an evaluation
     ev, out = r["evaluations"], r["outside"]
