@@ -14,7 +14,8 @@ Reported: ESS per second (bulk ESS from arviz, the smallest over parameters, sum
 chains' pooled draws, over the sampler's wall time; and over its CPU time, which a machine shared
 with other jobs inflates much less), log-density evaluations per iteration in
 each phase, the difference of posterior means in posterior standard deviations and in Monte
-Carlo standard errors (the agreement check), and both samplers' R-hat.
+Carlo standard errors (the agreement check, valid only when both samplers' R-hat <= 1.01), and
+both samplers' R-hat.
 """
 
 from __future__ import annotations
@@ -181,6 +182,8 @@ def run_benchmark(
         },
         "ref_evaluations_per_iteration": {"burn_in": per_iter(ref_burn, n_burn), "kept": per_iter(ref_keep, n_keep)},
         **agree,
+        # MCSE is meaningful only for converged chains: a stuck chain inflates it and hides a gap
+        "agreement_valid": bool(conv.rhat.max() <= conv.rhat_max and ref_conv.rhat.max() <= ref_conv.rhat_max),
         "ours_rhat_max": float(conv.rhat.max()),
         "ref_rhat_max": float(ref_conv.rhat.max()),
         "ours_iterations_per_s": ours.iterations_per_s,

@@ -132,7 +132,8 @@ def mean_agreement(
     Per parameter: |mean_o - mean_r| in posterior standard deviations (the mean of the two SDs)
     and in Monte Carlo standard errors, sqrt(MCSE_o^2 + MCSE_r^2) with MCSE of the mean from arviz
     (autocorrelation-aware). Only the second can fail on long runs: 0.2 SD is ~10 MCSE at 5000 ESS.
-    `means_agree` is False when any parameter is more than `mcse_max` MCSE apart.
+    `means_agree` is False when any parameter is more than `mcse_max` MCSE apart. Check convergence
+    (R-hat) first: a stuck chain inflates the MCSE, so unconverged draws can "agree" with anything.
     """
     az = _az()
     ours, ref = np.asarray(ours, dtype=float), np.asarray(ref, dtype=float)
