@@ -97,3 +97,21 @@ def test_dataset_train_uq_calibrate(tmp_path):
     assert merged.read_text() == md
     assert (tmp_path / "figs" / "posterior_noise0.05.png").exists()
     assert np.load(out / "noise0.05_bvs_draws.npz")["draws"].shape == (4, 60, 4)
+    modes = _cli(
+        "calibration-modes",
+        "--de",
+        str(de),
+        "--noise",
+        "0.05",
+        "--modes",
+        "bvs",
+        "--n-draws",
+        "200",
+        "--out",
+        str(tmp_path / "modes.json"),
+    )
+    runs = json.loads((tmp_path / "modes.json").read_text())["runs"]
+    assert set(runs) == {"noise0.05_bvs"} and modes["logp_gap_min"] == runs["noise0.05_bvs"]["logp_gap"]
+    gap = runs["noise0.05_bvs"]
+    assert gap["main"]["best_draw"]["location"] < gap["split_location_m"] <= gap["minor"]["best_draw"]["location"]
+    assert gap["main"]["optimum_logp"] >= gap["main"]["best_draw_logp"]  # the local search only climbs
