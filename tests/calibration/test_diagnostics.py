@@ -61,14 +61,15 @@ def test_mean_agreement_passes_on_the_same_posterior():
 
 
 def test_mean_agreement_fails_on_a_shifted_sample():
-    """A shift of 0.1 posterior SD passes a check in SDs (<= 0.2) but is ~14 MCSE at 20 000 draws each."""
+    """A shift of 0.1 posterior SD passes a check in SDs (<= 0.2) but is ~10 MCSE apart: with 20 000
+    iid draws each, the MCSE of the difference of means is sqrt(2 / 20 000) = 0.01 SD."""
     rng = np.random.default_rng(2)
     ours, ref = _iid(rng), _iid(rng)
     ref[..., 2] += 0.1 * 30.0
     out = mean_agreement(ours, ref, ("a", "b", "c"))
     assert out["max_mean_diff_in_sd"] < 0.2  # the SD check alone would call this agreement
     assert not out["means_agree"]
-    assert out["mean_diff_in_mcse"]["c"] > 10
+    assert out["mean_diff_in_mcse"]["c"] > 2 * AGREEMENT_MCSE_MAX
     assert out["mean_diff_in_mcse"]["a"] < AGREEMENT_MCSE_MAX
 
 
