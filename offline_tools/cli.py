@@ -8,6 +8,7 @@ surrogates    train-de, train-gp, tune, experiment1, bench surrogate
 uncertainty   uq, bench uq
 calibration   calibrate, calibration-report, bench dram
 bundle        bench bundle (export-bundle is its own console script)
+rig           rig-sensitivity, bench rig (the RK-4 rig data, the ICM comparator, scoring)
 
 Every benchmark prints one JSON object as its last stdout line; progress and logs go to stderr.
 """
@@ -21,6 +22,7 @@ from .bundle import commands as bundle_commands
 from .calibration import commands as calibration_commands
 from .physics import commands as physics_commands
 from .physics.rotor_model import ModelFileError
+from .rig import commands as rig_commands
 from .surrogates import commands as surrogates_commands
 from .surrogates.gp_memory import InsufficientMemoryError
 from .uncertainty import commands as uncertainty_commands
@@ -28,7 +30,14 @@ from .uncertainty import commands as uncertainty_commands
 __all__ = ["main", "build_parser", "STAGES"]
 
 # in the order of the method; each stage's module adds its commands and benchmarks
-STAGES = (physics_commands, surrogates_commands, uncertainty_commands, calibration_commands, bundle_commands)
+STAGES = (
+    physics_commands,
+    surrogates_commands,
+    uncertainty_commands,
+    calibration_commands,
+    bundle_commands,
+    rig_commands,
+)
 
 
 def _benchmarks() -> dict:

@@ -13,7 +13,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1] / "offline_tools"
 # the method's order; `common` sits below every stage, `cli` above all of them
-STAGES = ["physics", "surrogates", "uncertainty", "calibration", "bundle"]
+STAGES = ["physics", "surrogates", "uncertainty", "calibration", "bundle", "rig"]
 
 
 def _imported_modules(path: Path, root: Path = ROOT) -> set[str]:

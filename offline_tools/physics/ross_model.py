@@ -34,6 +34,7 @@ __all__ = [
     "RotorMatrices",
     "rotor_matrices",
     "ross_bearing_coefficients",
+    "ross_linear_support_response",
     "ross_unbalance_response",
     "ross_table_response",
     "ross_modal",
@@ -62,8 +63,12 @@ def build_rotor(
     c_right: float | None = None,
     speeds: np.ndarray | list[float] | None = None,
     split_at: float | None = None,
+    linear_supports: bool = False,
 ):
     """Build the ROSS rotor of `spec` with the given radial clearances [m].
+
+    A model with linear supports gets ROSS `BearingElement`s with the file's coefficients when
+    `linear_supports` is true (clearances and speeds are then not used).
 
     `speeds` [rad/s, > 0] are the bearing-table speeds. Without clearances the bearings are
     omitted (shaft and disks only). `split_at` [m] inserts an extra node inside the element
@@ -98,7 +103,13 @@ def build_rotor(
 
     disks = [rs.DiskElement(n=node(d.x, d.name), m=d.mass, Id=d.Id, Ip=d.Ip, tag=d.name) for d in spec.disks]
     bearings = []
-    if c_left is not None and c_right is not None:
+    if linear_supports:
+        if spec.bearing_kind != "linear":
+            raise ValueError(f"model {spec.name!r} has journal bearings, not linear supports")
+        for b in spec.bearings:
+            n = node(b.x, b.name)
+            bearings.append(rs.BearingElement(n=n, kxx=b.kxx, kyy=b.kyy, cxx=b.cxx, cyy=b.cyy, tag=b.name))
+    elif c_left is not None and c_right is not None:
         clearance = {"c_left": c_left, "c_right": c_right}
         loads = spec.bearing_loads()
         spd = [float(w) for w in np.atleast_1d(np.asarray(speeds, dtype=float))]
@@ -198,6 +209,19 @@ def ross_unbalance_response(
         out[i] = _probe_phasors(spec, rotor, res.forced_resp, n_force if split_at is not None else None)[0]
         del res, rotor, built
         gc.collect()  # ROSS keeps hundreds of MB per response alive otherwise
+    return out
+
+
+def ross_linear_support_response(spec: RotorSpec, magnitude: float, node: int, speeds: np.ndarray) -> np.ndarray:
+    """Reference 1X probe response, m, of a linear-support model (file's coefficients) from ROSS,
+    imbalance `magnitude` [kg m] at phase 0 on `node`. Returns (len(speeds), n_probes) complex."""
+    rotor = build_rotor(spec, linear_supports=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = rotor.run_unbalance_response(node, magnitude, 0.0, frequency=np.asarray(speeds, dtype=float))
+    out = _probe_phasors(spec, rotor, res.forced_resp)
+    del res, rotor
+    gc.collect()
     return out
 
 

@@ -1,8 +1,14 @@
 """Rotor model files: the data-driven description of one machine.
 
 A model file (TOML) says what the rotor is made of -- materials, shaft sections and their
-mesh, rigid disks, hydrodynamic bearings, probes -- and which parameters are uncertain
-(imbalance magnitude and location, bearing clearances) with their ranges. Nothing in the
+mesh, rigid disks, bearings, probes -- and which parameters are uncertain
+(imbalance magnitude and location, bearing clearances) with their ranges.
+
+Two bearing kinds: `kind = "journal"` (the default: plain hydrodynamic bearing, short-bearing
+coefficients from its clearance) and `kind = "linear"` (a support of given direct stiffness and
+damping, possibly different in x and y, e.g. a rolling-element or bushing support on a
+pedestal). A model may declare its fault (`[fault]`): the balancing planes (disk names) that
+carry a complex unbalance, and whether the response is linear in it. Nothing in the
 solver or the dataset code knows about a particular rotor: they read a :class:`RotorSpec`.
 
 This module is pure Python (no ROSS, no numpy linear algebra). Statics (bearing loads)
@@ -20,12 +26,15 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
+import numpy as np
+
 __all__ = [
     "GRAVITY",
     "Material",
     "ShaftSection",
     "Disk",
     "Bearing",
+    "LinearBearing",
     "Probe",
     "ParameterRange",
     "RotorSpec",
@@ -102,6 +111,30 @@ class Bearing:
 
 
 @dataclass(frozen=True)
+class LinearBearing:
+    """Linear support: direct stiffness [N/m] and damping [N s/m] in x and y, no cross-coupling.
+
+    The file's values are nominal; a calibration may pass other values per evaluation
+    (`ImbalanceSolver.unbalance_transfer`).
+    """
+
+    name: str
+    x: float  # axial position, m
+    kxx: float  # N/m
+    kyy: float  # N/m
+    cxx: float  # N s/m
+    cyy: float  # N s/m
+
+    def dynamic_stiffness(self, speed: np.ndarray) -> np.ndarray:
+        """K + i w C at speeds [rad/s], complex (..., 2, 2), N/m."""
+        w = np.asarray(speed, dtype=float)
+        out = np.zeros(w.shape + (2, 2), dtype=complex)
+        out[..., 0, 0] = self.kxx + 1j * w * self.cxx
+        out[..., 1, 1] = self.kyy + 1j * w * self.cyy
+        return out
+
+
+@dataclass(frozen=True)
 class Probe:
     """Displacement probe at a node, measuring along `angle` from the x axis in the x-y plane."""
 
@@ -137,12 +170,19 @@ class RotorSpec:
     materials: dict[str, Material]
     sections: tuple[ShaftSection, ...]
     disks: tuple[Disk, ...]
-    bearings: tuple[Bearing, ...]
+    bearings: tuple[Bearing, ...] | tuple[LinearBearing, ...]
     probes: tuple[Probe, ...]
     ranges: dict[str, ParameterRange]
     source_sha256: str
     source_path: str = ""
     extra: dict = field(default_factory=dict)
+    unbalance_planes: tuple[str, ...] = ()  # disk names carrying the fault's complex unbalance ([fault])
+    linear_in_unbalance: bool = False  # the model declares its response linear in that unbalance
+
+    @property
+    def bearing_kind(self) -> str:
+        """"journal" or "linear" (a model's bearings are all of one kind)."""
+        return "linear" if isinstance(self.bearings[0], LinearBearing) else "journal"
 
     # --- mesh -----------------------------------------------------------------------------
     @property
@@ -346,6 +386,18 @@ def _parse(doc: dict, sha: str, path: str) -> RotorSpec:
     bearings = []
     for i, b in enumerate(doc.get("bearings", [])):
         where = f"bearings[{i}]"
+        kind = str(b.get("kind", "journal"))
+        if kind == "linear":
+            bearings.append(
+                LinearBearing(
+                    name=_get(b, "name", where, str),
+                    x=_get(b, "x", where),
+                    **{k: _positive(_get(b, k, where), f"{where}.{k}") for k in ("kxx", "kyy", "cxx", "cyy")},
+                )
+            )
+            continue
+        if kind != "journal":
+            raise ModelFileError(f"{where}: kind = {kind!r}, expected 'journal' or 'linear'")
         bearings.append(
             Bearing(
                 name=_get(b, "name", where, str),
@@ -359,7 +411,10 @@ def _parse(doc: dict, sha: str, path: str) -> RotorSpec:
     if len(bearings) != 2:
         raise ModelFileError(f"exactly two [[bearings]] are supported, got {len(bearings)}")
     bearings.sort(key=lambda b: b.x)
-    if {b.clearance_parameter for b in bearings} != {"c_left", "c_right"}:
+    linear = [isinstance(b, LinearBearing) for b in bearings]
+    if any(linear) and not all(linear):
+        raise ModelFileError("both [[bearings]] must be of one kind ('journal' or 'linear')")
+    if not linear[0] and {b.clearance_parameter for b in bearings} != {"c_left", "c_right"}:
         raise ModelFileError("the two bearings must use clearance_parameter 'c_left' and 'c_right'")
 
     probes = []
@@ -377,15 +432,29 @@ def _parse(doc: dict, sha: str, path: str) -> RotorSpec:
 
     ranges = {}
     rtab = doc.get("ranges", {})
+    # clearances are inputs of journal-bearing models only; a linear-support model needs the speed range
+    # and may give the others (its supports are passed per evaluation instead)
+    required = ("speed",) if linear[0] else tuple(INPUT_UNITS)
     for key, unit in INPUT_UNITS.items():
         where = f"ranges.{key}"
         pair = rtab.get(key)
+        if pair is None and key not in required:
+            continue
         if not isinstance(pair, list) or len(pair) != 2:
             raise ModelFileError(f"{where} must be a [low, high] pair")
         low, high = (_get({"v": v}, "v", where) for v in pair)
         if not low < high:
             raise ModelFileError(f"{where}: need low < high, got {pair}")
         ranges[key] = ParameterRange(key, low, high, unit)
+
+    fault = doc.get("fault", {})
+    planes = tuple(str(p) for p in fault.get("planes", ()))
+    unknown = [p for p in planes if p not in {d.name for d in disks}]
+    if unknown:
+        raise ModelFileError(f"fault.planes {unknown} are not disk names")
+    lin_u = fault.get("linear_in_unbalance", False)
+    if not isinstance(lin_u, bool):
+        raise ModelFileError(f"fault.linear_in_unbalance = {lin_u!r} must be true or false")
 
     spec = RotorSpec(
         name=name,
@@ -401,8 +470,10 @@ def _parse(doc: dict, sha: str, path: str) -> RotorSpec:
         extra={
             k: v
             for k, v in doc.items()
-            if k not in {"model", "materials", "shaft", "disks", "bearings", "probes", "ranges"}
+            if k not in {"model", "materials", "shaft", "disks", "bearings", "probes", "ranges", "fault"}
         },
+        unbalance_planes=planes,
+        linear_in_unbalance=lin_u,
     )
     # Positions must sit on nodes: fail at load time, naming the element.
     for d in spec.disks:
@@ -411,11 +482,12 @@ def _parse(doc: dict, sha: str, path: str) -> RotorSpec:
         spec.node_at(b.x, f"bearing {b.name!r}")
     for p in spec.probes:
         spec.node_at(p.x, f"probe {p.name!r}")
-    loc = spec.ranges["location"]
-    if loc.low < 0 or loc.high > spec.shaft_length:
+    loc = spec.ranges.get("location")
+    if loc is not None and (loc.low < 0 or loc.high > spec.shaft_length):
         raise ModelFileError(f"ranges.location [{loc.low}, {loc.high}] m leaves the shaft [0, {spec.shaft_length}] m")
-    for c in ("c_left", "c_right"):
-        if spec.ranges[c].low <= 0:
-            raise ModelFileError(f"ranges.{c} must be strictly positive clearances")
-    spec.bearing_loads()  # raises for an overhang that leaves a bearing unloaded
+    if spec.bearing_kind == "journal":
+        for c in ("c_left", "c_right"):
+            if spec.ranges[c].low <= 0:
+                raise ModelFileError(f"ranges.{c} must be strictly positive clearances")
+        spec.bearing_loads()  # raises for an overhang that leaves a journal bearing unloaded
     return spec

@@ -1,4 +1,4 @@
-"""Exact, batched 1X imbalance response of a rotor on clearance-dependent journal bearings.
+"""Exact, batched 1X imbalance response of a rotor on journal bearings or linear supports.
 
 The finite-element model is ROSS's (same matrices, same bearing formulas); only the linear
 algebra is reorganised, without approximation:
@@ -21,6 +21,10 @@ algebra is reorganised, without approximation:
 
 The result at a probe is the complex phasor X cos(a) + Y sin(a) along the probe angle a,
 as ROSS's `Probe`; its modulus is the 0-peak amplitude.
+
+Linear supports (`kind = "linear"` bearings) enter step 3 the same way with D = Kb + i w Cb - Kc,
+their coefficients either the model file's or given per query (`unbalance_transfer`, for a
+calibration of the supports); the rest of the decomposition does not depend on them.
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ import scipy.linalg as sla
 from threadpoolctl import ThreadpoolController
 
 from . import journal_bearing
-from .rotor_model import PARAMETER_NAMES, RotorSpec
+from .rotor_model import PARAMETER_NAMES, LinearBearing, RotorSpec
 
 __all__ = [
     "SOLVER_VERSION",
@@ -46,6 +50,7 @@ __all__ = [
 SOLVER_VERSION = "modal-woodbury-1"
 """Changes whenever the solver's numbers could change; datasets record it."""
 
+_C = ("c_left", "c_right")
 _LAT = (0, 1, 3, 4)  # x, y, alpha, beta within ROSS's 6 DOF per node
 _THREADS = ThreadpoolController()  # found once: a fresh threadpool_limits() costs ~0.3 ms per call
 
@@ -132,13 +137,14 @@ class ImbalanceSolver:
         n = lat.size
         self.lateral = {"M": M, "K": K.real.copy(), "C": C, "G": G}  # shaft + disks, lateral DOF only
 
-        self._loads = spec.bearing_loads()
+        self._loads = spec.bearing_loads() if spec.bearing_kind == "journal" else {}  # film statics only
         self._bearing_dofs = np.array(
             [[idx[nd * spec.node_at(b.x, b.name) + d] for d in (0, 1)] for b in spec.bearings]
         )  # (2 bearings, 2)
         # Reference stiffness: the mean direct stiffness at mid clearance and mid speed keeps
         # Z0 well conditioned and the Woodbury correction small.
-        mid_c = np.array([0.5 * (spec.ranges[c].low + spec.ranges[c].high) for c in ("c_left", "c_right")])
+        # (a linear-support model has no clearances: its _film ignores them)
+        mid_c = np.array([0.5 * (spec.ranges[c].low + spec.ranges[c].high) if c in spec.ranges else 1.0 for c in _C])
         mid_w = max(0.5 * (spec.ranges["speed"].low + spec.ranges["speed"].high), 1.0)
         k_mid = self._film(np.full((1, 1), mid_w), mid_c[None, None, :])[0, 0]  # (2, 2, 2)
         self._k_ref = np.array([0.5 * (k_mid[b, 0, 0] + k_mid[b, 1, 1]).real for b in range(2)])
@@ -229,6 +235,9 @@ class ImbalanceSolver:
         """
         out = []
         for brg in self.spec.bearings:
+            if isinstance(brg, LinearBearing):
+                out.append(np.broadcast_to(brg.dynamic_stiffness(speed), clearance.shape[:-1] + (2, 2)))
+                continue
             out.append(
                 journal_bearing.dynamic_stiffness(
                     speed,
@@ -271,6 +280,10 @@ class ImbalanceSolver:
         speeds: (s,) rad/s shared by all parameter sets, or (n, s) one run-up per set.
         Returns a :class:`Response` with complex_m (n, s, n_probes), metres.
         """
+        if self.spec.bearing_kind != "journal":
+            raise ValueError(
+                f"model {self.spec.name!r} has linear supports and no clearances: use unbalance_transfer"
+            )
         params = np.atleast_2d(np.asarray(params, dtype=float))
         speeds = np.asarray(speeds, dtype=float)
         n = params.shape[0]
@@ -294,17 +307,56 @@ class ImbalanceSolver:
         n, s = w.shape
         live = w > 0  # the unbalance force ~ w^2 vanishes at standstill
         w_safe = np.where(live, w, 1.0)
-        E = self._resolvent(w_safe)  # (n, s, modes)
-        P = self.n_probes
-        h = (E * g[:, None, :]) @ self._V_out.T  # (n, s, P + 4): Z0^-1 f at probes, bearings
-        AH = (E @ self._T).reshape(n, s, 4 + P, 4)
-        A, HB = AH[:, :, :4], AH[:, :, 4:]  # B^T Z0^-1 B (4, 4) and probe rows of Z0^-1 B (P, 4)
         film = self._film(w_safe, params[:, None, 2:4])  # (n, s, 2, 2, 2)
-        D = np.zeros((n, s, 4, 4), dtype=complex)
-        for b in range(2):
-            D[:, :, 2 * b : 2 * b + 2, 2 * b : 2 * b + 2] = film[:, :, b] - self._k_ref[b] * np.eye(2)
-        rhs = D @ h[..., P:, None]
-        corr = np.linalg.solve(np.eye(4) + D @ A, rhs)
-        q = h[..., :P] - (HB @ corr)[..., 0]
+        q = self._woodbury(w_safe, g[:, None, :], film)
         scale = params[:, 0][:, None] * w_safe**2 * live  # magnitude [kg m] * w^2
         return q * scale[..., None]
+
+    def _woodbury(self, w: np.ndarray, g: np.ndarray, bearing_z: np.ndarray) -> np.ndarray:
+        """Probe response to modal loads g (n, s or 1, modes) at speeds w (n, s) > 0 rad/s with bearing
+        dynamic stiffness bearing_z (n, s, 2 bearings, 2, 2) complex N/m -> (n, s, n_probes) complex."""
+        n, s = w.shape
+        E = self._resolvent(w)  # (n, s, modes)
+        P = self.n_probes
+        h = (E * g) @ self._V_out.T  # (n, s, P + 4): Z0^-1 f at probes, bearings
+        AH = (E @ self._T).reshape(n, s, 4 + P, 4)
+        A, HB = AH[:, :, :4], AH[:, :, 4:]  # B^T Z0^-1 B (4, 4) and probe rows of Z0^-1 B (P, 4)
+        D = np.zeros((n, s, 4, 4), dtype=complex)
+        for b in range(2):
+            D[:, :, 2 * b : 2 * b + 2, 2 * b : 2 * b + 2] = bearing_z[:, :, b] - self._k_ref[b] * np.eye(2)
+        rhs = D @ h[..., P:, None]
+        corr = np.linalg.solve(np.eye(4) + D @ A, rhs)
+        return h[..., :P] - (HB @ corr)[..., 0]
+
+    def unbalance_transfer(
+        self, locations: np.ndarray, speeds: np.ndarray, supports: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Probe response to a unit unbalance (1 kg m at phase 0) at each location, linear supports.
+
+        locations: (L,) axial positions, m. speeds: (s,) rad/s, > 0.
+        supports: (n, 2 bearings, 4) [kxx N/m, kyy N/m, cxx N s/m, cyy N s/m] per query, bearings in
+        axial order; None uses the model file's values (n = 1).
+        Returns (n, s, n_probes, L) complex, metres per kg m (the response is linear in the unbalance:
+        an unbalance u [kg m, complex] at location l gives u times column l).
+        """
+        if self.spec.bearing_kind != "linear":
+            raise ValueError(f"model {self.spec.name!r} has journal bearings: unbalance_transfer needs linear supports")
+        speeds = np.atleast_1d(np.asarray(speeds, dtype=float))
+        if speeds.ndim != 1 or not np.all(np.isfinite(speeds)) or np.any(speeds <= 0):
+            raise ValueError(f"speeds must be a 1-D array of finite speeds > 0 rad/s, got {speeds}")
+        if supports is None:
+            supports = np.array([[[b.kxx, b.kyy, b.cxx, b.cyy] for b in self.spec.bearings]])
+        supports = np.asarray(supports, dtype=float)
+        if supports.ndim != 3 or supports.shape[1:] != (2, 4):
+            raise ValueError(f"supports must have shape (n, 2, 4) [kxx, kyy, cxx, cyy], got {supports.shape}")
+        if not np.all(np.isfinite(supports)) or np.any(supports < 0):
+            raise ValueError("support stiffness and damping must be finite and >= 0")
+        n, s = supports.shape[0], speeds.size
+        w = np.broadcast_to(speeds, (n, s))
+        z = np.zeros((n, s, 2, 2, 2), dtype=complex)
+        z[..., 0, 0] = supports[:, None, :, 0] + 1j * w[..., None] * supports[:, None, :, 2]
+        z[..., 1, 1] = supports[:, None, :, 1] + 1j * w[..., None] * supports[:, None, :, 3]
+        g = self.load_vectors(np.asarray(locations, dtype=float).ravel())  # (L, modes)
+        with blas_single_thread():
+            cols = [self._woodbury(w, gl[None, None, :], z) * (w * w)[..., None] for gl in g]
+        return np.stack(cols, axis=-1)

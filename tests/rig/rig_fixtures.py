@@ -50,8 +50,16 @@ def write_csv(path: Path, rig, rng: np.random.Generator, blind: int = 1) -> Path
                 v = V0[s] + A[s] @ (u + delta) + noise * (rng.normal(size=4) + 1j * rng.normal(size=4))
                 resp = v - V0[s]
                 lab = block != "blind"
-                row = {"condition_id": cid, "block": block, "config": "sealed" if not lab else "D1",
-                       "speed_id": s, "rpm": rpm, "mount_idx": 1, "acq_idx": a + 1, "labeled": int(lab)}
+                row = {
+                    "condition_id": cid,
+                    "block": block,
+                    "config": "sealed" if not lab else "D1",
+                    "speed_id": s,
+                    "rpm": rpm,
+                    "mount_idx": 1,
+                    "acq_idx": a + 1,
+                    "labeled": int(lab),
+                }
                 for k, name in enumerate(LABELS):
                     row[name] = (u[k // 2].real if k % 2 == 0 else u[k // 2].imag) if lab else ""
                 for j, ch in enumerate(CHANNELS):

@@ -1,0 +1,203 @@
+"""Rig commands: `rig-sensitivity` and `bench rig` (ICM vs the Bayesian estimators on the RK-4 data).
+
+`bench rig` runs, in order: the ICM comparator on the 82 scored conditions; the stage-2 DRAM
+calibration of the physics model on BASE + A007 + A015; the primary estimator from it; the grouped
+5-fold cross-validated data-driven variant; the magnitude-extrapolating split; cluster-bootstrap
+intervals of the differences to the ICM; and (with --blind-out) the blind predictions of the
+deployable model fitted on all labelled conditions. Its last stdout line is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+from ..common import emit_json, log
+
+__all__ = ["add_commands", "add_bench_args", "BENCHMARKS", "run_bench"]
+
+BENCHMARKS = {"rig": "RK-4 rig: ICM vs the calibrated Bayesian estimators (primary, cross-validated)"}
+
+
+def _cmd_sensitivity(args: argparse.Namespace) -> int:
+    from .calibration import dwell_speeds
+    from .dataset import load_rig_data
+    from .forward import THETA_NAMES, RigForward
+    from .sensitivity import sensitivity_table
+
+    rec = load_rig_data(args.rig_data)
+    fw = RigForward(dwell_speeds(rec))
+    theta = np.array([float(v) for v in args.theta.split(",")]) if args.theta else fw.nominal_theta()
+    if theta.size != len(THETA_NAMES):
+        raise ValueError(f"--theta needs {len(THETA_NAMES)} values {THETA_NAMES}, got {theta.size}")
+    emit_json({"theta_ref": dict(zip(THETA_NAMES, theta.tolist(), strict=True)), "table": sensitivity_table(fw, theta)})
+    return 0
+
+
+def add_commands(sub) -> None:
+    """Register `rig-sensitivity`."""
+    s = sub.add_parser("rig-sensitivity", help="RK-4 rig model: one-at-a-time sensitivity of the influence matrices")
+    s.add_argument("--rig-data", default=None, help="features.csv (default: the shipped copy)")
+    s.add_argument("--theta", help="reference parameters, comma-separated (default: the model file's supports)")
+    s.set_defaults(func=_cmd_sensitivity)
+
+
+def add_bench_args(b: argparse.ArgumentParser) -> None:
+    """Flags of `bench rig`."""
+    b.add_argument("--rig-data", default=None, help="rig: features.csv (default: the shipped copy)")
+    b.add_argument("--rig-burn", type=int, default=3000, help="rig: DRAM burn-in iterations")
+    b.add_argument("--rig-keep", type=int, default=3000, help="rig: DRAM kept iterations")
+    b.add_argument("--rig-chains", type=int, default=4, help="rig: DRAM chains")
+    b.add_argument("--rig-starts", type=int, default=12, help="rig: Powell searches for the chains' starting points")
+    b.add_argument("--rig-maxfev", type=int, default=1500, help="rig: evaluations per Powell search")
+    b.add_argument("--rig-seed", type=int, default=0, help="rig: seed of DRAM, folds, posterior draws, bootstrap")
+    b.add_argument("--blind-out", help="rig: write the blind predictions CSV here")
+
+
+def _bayes_scores(posts, u_true) -> dict:
+    from .scoring import score
+
+    est = np.array([p.mean for p in posts])
+    return score(
+        u_true,
+        est,
+        np.array([p.p_loaded for p in posts]),
+        np.array([p.covers(u) for p, u in zip(posts, u_true, strict=True)]),
+    )
+
+
+def _commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True)
+        return out.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def run_bench(args: argparse.Namespace) -> int:
+    """`offline-tools bench rig`."""
+    from ..calibration.dram import DramSettings
+    from .calibration import calibrate, dwell_speeds
+    from .dataset import extrapolation_split, grouped_folds, load_rig_data
+    from .estimators import affine_influence, diagnose_conditions, physics_influence
+    from .forward import RigForward
+    from .icm import CALIBRATION_CONDITIONS, fit_icm, icm_estimates
+    from .scoring import cluster_bootstrap, magnitude_errors, r2pred, score
+
+    rng = np.random.default_rng(args.rig_seed)
+    rec = load_rig_data(args.rig_data)
+    labelled = rec.conditions(labelled=True)
+    scored = [c for c in labelled if c not in CALIBRATION_CONDITIONS]
+    u_true = rec.condition_unbalance(scored)
+    icm = fit_icm(rec)
+    u_icm = icm_estimates(icm, rec, scored)
+    s_icm = score(u_true, u_icm)
+    log(f"ICM: {s_icm}")
+
+    fw = RigForward(dwell_speeds(rec))
+    settings = DramSettings(n_burn=args.rig_burn, n_keep=args.rig_keep)
+    cal = calibrate(fw, rec, rng, settings, args.rig_chains, args.rig_starts, args.rig_maxfev)
+    primary_model = physics_influence(fw.influence(cal.theta_median)[0], rec, cal.tau_gmm, cal.sigma_d_um)
+    post_p = diagnose_conditions(primary_model, rec, scored, rng)
+    s_p = _bayes_scores(post_p, u_true)
+    log(f"primary: {s_p}")
+
+    folds = grouped_folds(labelled, 5, rng)
+    post_cv: dict = {}
+    for f in folds:
+        model = affine_influence(rec, [c for c in labelled if c not in f])
+        test = [c for c in f if c not in CALIBRATION_CONDITIONS]
+        post_cv.update(zip(test, diagnose_conditions(model, rec, test, rng), strict=True))
+    posts = [post_cv[c] for c in scored]
+    s_cv = _bayes_scores(posts, u_true)
+    log(f"cv: {s_cv}")
+    train, test = extrapolation_split(rec, labelled)
+    test = [c for c in test if c not in CALIBRATION_CONDITIONS]
+    post_x = diagnose_conditions(affine_influence(rec, train), rec, test, rng)
+    u_x = rec.condition_unbalance(test)
+    r2_cv = r2pred(u_x, np.array([p.mean for p in post_x]))
+    r2_icm = r2pred(u_x, icm_estimates(icm, rec, test))
+
+    u_cv = np.array([p.mean for p in posts])
+    u_pr = np.array([p.mean for p in post_p])
+    boot = {}
+    for name, est in (("primary", u_pr), ("cv", u_cv)):
+        mae = cluster_bootstrap(
+            lambda i, e=est: magnitude_errors(u_true[i], e[i])[0] - magnitude_errors(u_true[i], u_icm[i])[0],
+            len(scored),
+            rng,
+            n_boot=1000,
+        )
+        boot[name] = {"mae_minus_icm_gmm": list(mae)}
+
+    out = {
+        "n_conditions": len(scored),
+        "icm_mae_gmm": s_icm["mae_gmm"],
+        "icm_rmse_gmm": s_icm["rmse_gmm"],
+        "icm_crosstalk_gmm": s_icm["crosstalk_gmm"],
+        "icm_localisation": s_icm["localisation"],
+        "icm_phase_err_deg_hi": s_icm["phase_err_deg_hi"],
+        "icm_roc_auc": s_icm["roc_auc"],
+        "icm_extrapolating_r2pred": r2_icm,
+        "primary": s_p,
+        "cv": s_cv,
+        "cv_extrapolating_r2pred": r2_cv,
+        "bootstrap_95": boot,
+        "calibration": {
+            "posterior": cal.summary(),
+            "sigma_e_um": cal.sigma_e_um,
+            "tau_gmm": cal.tau_gmm,
+            "sigma_d_um": cal.sigma_d_um,
+            "accept_keep": cal.accept_keep.tolist(),
+            "converged": cal.convergence.get("converged"),
+            "problems": cal.convergence.get("problems"),
+            "wall_s": cal.wall_s,
+        },
+        "cv_tau_gmm_all_labelled": None,
+    }
+    if args.blind_out:
+        deploy = affine_influence(rec, labelled)
+        out["cv_tau_gmm_all_labelled"] = deploy.prior.tau_gmm
+        blind = rec.conditions(labelled=False)
+        _write_blind(Path(args.blind_out), blind, diagnose_conditions(deploy, rec, blind, rng), _commit())
+    emit_json(out)
+    return 0
+
+
+def _write_blind(path: Path, conditions: list[str], posts, commit: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(
+            [
+                "condition_id",
+                "disk",
+                "magnitude_gmm",
+                "angle_deg",
+                "magnitude_q025_gmm",
+                "magnitude_q975_gmm",
+                "p_loaded_6gmm",
+                "commit",
+            ]
+        )
+        for c, p in zip(conditions, posts, strict=True):
+            iv = p.magnitude_interval()
+            for d in range(2):
+                m = p.mean[d]
+                w.writerow(
+                    [
+                        c,
+                        d + 1,
+                        f"{abs(m):.3f}",
+                        f"{np.degrees(np.angle(m)):.1f}",
+                        f"{iv[d, 0]:.3f}",
+                        f"{iv[d, 1]:.3f}",
+                        f"{p.p_loaded[d]:.3f}",
+                        commit,
+                    ]
+                )
