@@ -89,6 +89,7 @@ def run_bench(args: argparse.Namespace) -> int:
     from .icm import CALIBRATION_CONDITIONS, fit_icm, icm_estimates
     from .scoring import cluster_bootstrap, magnitude_errors, r2pred, score
 
+    commit = _commit()  # the code that produced the results, read before anything runs
     rng = np.random.default_rng(args.rig_seed)
     rec = load_rig_data(args.rig_data)
     labelled = rec.conditions(labelled=True)
@@ -159,12 +160,13 @@ def run_bench(args: argparse.Namespace) -> int:
             "wall_s": cal.wall_s,
         },
         "cv_tau_gmm_all_labelled": None,
+        "commit": commit,
     }
     if args.blind_out:
         deploy = affine_influence(rec, labelled)
         out["cv_tau_gmm_all_labelled"] = deploy.prior.tau_gmm
         blind = rec.conditions(labelled=False)
-        _write_blind(Path(args.blind_out), blind, diagnose_conditions(deploy, rec, blind, rng), _commit())
+        _write_blind(Path(args.blind_out), blind, diagnose_conditions(deploy, rec, blind, rng), commit)
     emit_json(out)
     return 0
 
