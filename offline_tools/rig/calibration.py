@@ -150,6 +150,7 @@ class RigCalibration:
 
     draws: np.ndarray
     theta_median: np.ndarray
+    theta_fixed: np.ndarray
     sigma_e_um: float
     accept_keep: np.ndarray
     convergence: dict
@@ -157,6 +158,16 @@ class RigCalibration:
 
     def flat(self) -> np.ndarray:
         return self.draws.reshape(-1, self.draws.shape[-1])
+
+    def parameter_draws(self, k: int) -> list[tuple[np.ndarray, float, float]]:
+        """k draws spread evenly over the kept ones: (theta (9,) THETA_NAMES, tau g mm, sigma_d um) each."""
+        f = self.flat()
+        out = []
+        for z in f[np.linspace(0, f.shape[0] - 1, k).astype(int)]:
+            theta = self.theta_fixed.copy()
+            theta[_CAL_INDEX] = z[: _CAL_INDEX.size]
+            out.append((theta, float(10.0 ** z[-2]), float(10.0 ** z[-1])))
+        return out
 
     def summary(self) -> dict:
         f = self.flat()
@@ -213,4 +224,4 @@ def calibrate(
     draws = PRIOR_LOW + res.samples * (PRIOR_HIGH - PRIOR_LOW)
     conv = diagnose(draws, CAL_NAMES, ess_min=100.0).to_dict() if draws.shape[1] >= 8 else {}
     theta_med = lik.theta(np.median(draws.reshape(-1, draws.shape[-1]), axis=0))[0]
-    return RigCalibration(draws, theta_med, sigma_e, res.accept_keep, conv, res.wall_s)
+    return RigCalibration(draws, theta_med, lik.theta_fixed, sigma_e, res.accept_keep, conv, res.wall_s)

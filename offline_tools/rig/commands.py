@@ -54,6 +54,7 @@ def add_bench_args(b: argparse.ArgumentParser) -> None:
     b.add_argument("--rig-chains", type=int, default=4, help="rig: DRAM chains")
     b.add_argument("--rig-starts", type=int, default=12, help="rig: Powell searches for the chains' starting points")
     b.add_argument("--rig-maxfev", type=int, default=1500, help="rig: evaluations per Powell search")
+    b.add_argument("--rig-draws", type=int, default=16, help="rig: calibration draws the primary posterior pools")
     b.add_argument("--rig-seed", type=int, default=0, help="rig: seed of DRAM, folds, posterior draws, bootstrap")
     b.add_argument("--blind-out", help="rig: write the blind predictions CSV here")
 
@@ -103,7 +104,10 @@ def run_bench(args: argparse.Namespace) -> int:
     fw = RigForward(dwell_speeds(rec))
     settings = DramSettings(n_burn=args.rig_burn, n_keep=args.rig_keep)
     cal = calibrate(fw, rec, rng, settings, args.rig_chains, args.rig_starts, args.rig_maxfev)
-    primary_model = physics_influence(fw.influence(cal.theta_median)[0], rec, cal.tau_gmm, cal.sigma_d_um)
+    primary_model = [
+        physics_influence(fw.influence(theta)[0], rec, tau, sd)
+        for theta, tau, sd in cal.parameter_draws(args.rig_draws)
+    ]
     post_p = diagnose_conditions(primary_model, rec, scored, rng)
     s_p = _bayes_scores(post_p, u_true)
     log(f"primary: {s_p}")

@@ -69,9 +69,19 @@ def affine_influence(rec: RigRecords, train: list[str], **prior) -> InfluenceMod
 
 
 def diagnose_conditions(
-    model: InfluenceModel, rec: RigRecords, conditions: list[str], rng: np.random.Generator
+    model: InfluenceModel | list[InfluenceModel],
+    rec: RigRecords,
+    conditions: list[str],
+    rng: np.random.Generator,
+    n_draws: int = 4000,
 ) -> list[Posterior]:
-    """The static posterior of every condition from all of its records."""
+    """The static posterior of every condition from all of its records. A list of models (one per
+    posterior draw of calibrated parameters) gives each condition their equal-weight mixture, so the
+    calibration's uncertainty reaches the unbalance (the calibration data alone set the parameters)."""
+    if isinstance(model, list):
+        per = max(n_draws // len(model), 1)
+        parts = [diagnose_conditions(m, rec, conditions, rng, per) for m in model]
+        return [Posterior.pool([p[k] for p in parts]) for k in range(len(conditions))]
     out = []
     for c in conditions:
         idx = rec.rows(c)
@@ -81,5 +91,5 @@ def diagnose_conditions(
         if model.sigma_d_um > 0:
             s_idx = np.array([SPEEDS.index(s) for s in rec.speed[idx]])
             extra = 0.5 * model.sigma_d_um**2 * same_speed_block(s_idx, design.shape[1])
-        out.append(condition_posterior(rec.x1[idx], design, offset, model.prior, rng, extra_cov=extra))
+        out.append(condition_posterior(rec.x1[idx], design, offset, model.prior, rng, n_draws, extra_cov=extra))
     return out

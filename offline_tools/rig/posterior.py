@@ -69,6 +69,17 @@ class Posterior:
     def p_loaded(self) -> np.ndarray:
         return np.mean(np.abs(self.draws) >= LOADED_GMM, axis=0)
 
+    @staticmethod
+    def pool(parts: list[Posterior]) -> Posterior:
+        """Equal-weight mixture of posteriors (e.g. one per draw of calibrated model parameters)."""
+        w = np.concatenate([p.weights / len(parts) for p in parts])
+        return Posterior(
+            w,
+            np.concatenate([p.means for p in parts]),
+            np.concatenate([p.covs for p in parts]),
+            np.concatenate([p.draws for p in parts]),
+        )
+
     def magnitude_interval(self, level: float = 0.95) -> np.ndarray:
         """Equal-tailed interval of |U_d|, (2, 2) g mm [[low, high] per disk]."""
         a = (1 - level) / 2

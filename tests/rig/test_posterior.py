@@ -70,3 +70,13 @@ def test_bad_inputs_are_refused():
         PriorSettings(sigma_e_um=0.0, tau_gmm=1.0)
     with pytest.raises(ValueError, match="need y"):
         condition_posterior(np.zeros((3, 4)), np.zeros((3, 4, 3)), np.zeros((3, 4)), PriorSettings(0.05, 1.0), rng)
+
+
+def test_pooled_posteriors_are_an_equal_weight_mixture():
+    rng = np.random.default_rng(4)
+    A = _rig(rng)
+    y, design, offset = _records(rng, A, np.array([20.0, 0.0]), 0.05, 2.0)
+    parts = [condition_posterior(y, design, offset, PriorSettings(0.05, tau), rng, n_draws=500) for tau in (1.0, 4.0)]
+    pooled = type(parts[0]).pool(parts)
+    assert pooled.weights.sum() == pytest.approx(1.0) and pooled.draws.shape == (1000, 2)
+    np.testing.assert_allclose(pooled.mean, 0.5 * (parts[0].mean + parts[1].mean), rtol=1e-12)
