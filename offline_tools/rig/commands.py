@@ -88,7 +88,16 @@ def run_bench(args: argparse.Namespace) -> int:
     from .estimators import affine_influence, diagnose_conditions, physics_influence
     from .forward import RigForward
     from .icm import CALIBRATION_CONDITIONS, fit_icm, icm_estimates
-    from .scoring import cluster_bootstrap, magnitude_errors, r2pred, score
+    from .scoring import (
+        LOADED_GMM,
+        cluster_bootstrap,
+        crosstalk,
+        localisation,
+        magnitude_errors,
+        phase_error_deg,
+        r2pred,
+        score,
+    )
 
     commit = _commit()  # the code that produced the results, read before anything runs
     rng = np.random.default_rng(args.rig_seed)
@@ -128,17 +137,24 @@ def run_bench(args: argparse.Namespace) -> int:
     r2_cv = r2pred(u_x, np.array([p.mean for p in post_x]))
     r2_icm = r2pred(u_x, icm_estimates(icm, rec, test))
 
-    u_cv = np.array([p.mean for p in posts])
-    u_pr = np.array([p.mean for p in post_p])
     boot = {}
-    for name, est in (("primary", u_pr), ("cv", u_cv)):
-        mae = cluster_bootstrap(
-            lambda i, e=est: magnitude_errors(u_true[i], e[i])[0] - magnitude_errors(u_true[i], u_icm[i])[0],
-            len(scored),
-            rng,
-            n_boot=1000,
-        )
-        boot[name] = {"mae_minus_icm_gmm": list(mae)}
+    call_icm = np.abs(u_icm) >= LOADED_GMM
+    for name, ps in (("primary", post_p), ("cv", posts)):
+        est = np.array([p.mean for p in ps])
+        call = np.array([p.p_loaded for p in ps]) >= 0.5
+        stats = {
+            "mae_minus_icm_gmm": lambda i, e=est: (
+                magnitude_errors(u_true[i], e[i])[0] - magnitude_errors(u_true[i], u_icm[i])[0]
+            ),
+            "crosstalk_minus_icm_gmm": lambda i, e=est: crosstalk(u_true[i], e[i]) - crosstalk(u_true[i], u_icm[i]),
+            "phase_minus_icm_deg": lambda i, e=est: (
+                phase_error_deg(u_true[i], e[i]) - phase_error_deg(u_true[i], u_icm[i])
+            ),
+            "localisation_minus_icm": lambda i, c=call: (
+                localisation(u_true[i], c[i]) - localisation(u_true[i], call_icm[i])
+            ),
+        }
+        boot[name] = {k: list(cluster_bootstrap(f, len(scored), rng, n_boot=1000)) for k, f in stats.items()}
 
     out = {
         "n_conditions": len(scored),
