@@ -85,7 +85,7 @@ def run_bench(args: argparse.Namespace) -> int:
     from ..calibration.dram import DramSettings
     from .calibration import calibrate, dwell_speeds
     from .dataset import extrapolation_split, grouped_folds, load_rig_data
-    from .estimators import affine_influence, diagnose_conditions, physics_influence
+    from .estimators import affine_influence, diagnose_conditions, least_squares_estimates, physics_influence
     from .forward import RigForward
     from .icm import CALIBRATION_CONDITIONS, fit_icm, icm_estimates
     from .scoring import (
@@ -123,18 +123,25 @@ def run_bench(args: argparse.Namespace) -> int:
 
     folds = grouped_folds(labelled, 5, rng)
     post_cv: dict = {}
+    ls_cv: dict = {}
+    fold_tau = []
     for f in folds:
         model = affine_influence(rec, [c for c in labelled if c not in f])
+        fold_tau.append(model.prior.tau_gmm)
         test = [c for c in f if c not in CALIBRATION_CONDITIONS]
         post_cv.update(zip(test, diagnose_conditions(model, rec, test, rng), strict=True))
+        ls_cv.update(zip(test, least_squares_estimates(model, rec, test), strict=True))
     posts = [post_cv[c] for c in scored]
     s_cv = _bayes_scores(posts, u_true)
+    s_ls = score(u_true, np.array([ls_cv[c] for c in scored]))
     log(f"cv: {s_cv}")
     train, test = extrapolation_split(rec, labelled)
     test = [c for c in test if c not in CALIBRATION_CONDITIONS]
-    post_x = diagnose_conditions(affine_influence(rec, train), rec, test, rng)
+    x_model = affine_influence(rec, train)
+    post_x = diagnose_conditions(x_model, rec, test, rng)
     u_x = rec.condition_unbalance(test)
     r2_cv = r2pred(u_x, np.array([p.mean for p in post_x]))
+    r2_ls = r2pred(u_x, least_squares_estimates(x_model, rec, test))
     r2_icm = r2pred(u_x, icm_estimates(icm, rec, test))
 
     boot = {}
@@ -168,6 +175,8 @@ def run_bench(args: argparse.Namespace) -> int:
         "primary": s_p,
         "cv": s_cv,
         "cv_extrapolating_r2pred": r2_cv,
+        "cv_fold_tau_gmm": fold_tau,
+        "cv_affine_least_squares": {**s_ls, "extrapolating_r2pred": r2_ls},
         "bootstrap_95": boot,
         "calibration": {
             "posterior": cal.summary(),

@@ -21,7 +21,7 @@ from .calibration import same_speed_block, sensor_noise_um
 from .dataset import SPEEDS, RigRecords
 from .posterior import Posterior, PriorSettings, condition_posterior
 
-__all__ = ["InfluenceModel", "physics_influence", "affine_influence", "diagnose_conditions"]
+__all__ = ["InfluenceModel", "physics_influence", "affine_influence", "diagnose_conditions", "least_squares_estimates"]
 
 
 @dataclass(frozen=True)
@@ -92,4 +92,16 @@ def diagnose_conditions(
             s_idx = np.array([SPEEDS.index(s) for s in rec.speed[idx]])
             extra = 0.5 * model.sigma_d_um**2 * same_speed_block(s_idx, design.shape[1])
         out.append(condition_posterior(rec.x1[idx], design, offset, model.prior, rng, n_draws, extra_cov=extra))
+    return out
+
+
+def least_squares_estimates(model: InfluenceModel, rec: RigRecords, conditions: list[str]) -> np.ndarray:
+    """Reference without prior or discrepancy: per condition, least squares of all its records through the
+    model's A_s and m_s, (len(conditions), 2) complex g mm (the affine model's plain point estimate)."""
+    out = np.empty((len(conditions), 2), dtype=complex)
+    for k, c in enumerate(conditions):
+        idx = rec.rows(c)
+        G = np.concatenate([model.A[s] for s in rec.speed[idx]])
+        r = np.concatenate([rec.x1[i] - model.m[rec.speed[i]] for i in idx])
+        out[k] = np.linalg.lstsq(G, r, rcond=None)[0]
     return out
