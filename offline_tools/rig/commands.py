@@ -84,7 +84,7 @@ def run_bench(args: argparse.Namespace) -> int:
     """`offline-tools bench rig`."""
     from ..calibration.dram import DramSettings
     from .calibration import calibrate, dwell_speeds
-    from .dataset import extrapolation_split, grouped_folds, load_rig_data
+    from .dataset import SPEEDS, extrapolation_split, grouped_folds, load_rig_data
     from .estimators import affine_influence, diagnose_conditions, least_squares_estimates, physics_influence
     from .forward import RigForward
     from .icm import CALIBRATION_CONDITIONS, fit_icm, icm_estimates
@@ -182,6 +182,11 @@ def run_bench(args: argparse.Namespace) -> int:
             "posterior": cal.summary(),
             "sigma_e_um": cal.sigma_e_um,
             "tau_gmm": cal.tau_gmm,
+            # ||H(theta median) - A_ICM||_F / ||A_ICM||_F over both speeds: how far the physics is from the trial runs
+            "influence_misfit_vs_icm": float(
+                np.linalg.norm(fw.influence(cal.theta_median)[0] - np.stack([icm.A[s] for s in SPEEDS]))
+                / np.linalg.norm(np.stack([icm.A[s] for s in SPEEDS]))
+            ),
             "sigma_d_um": cal.sigma_d_um,
             "accept_keep": cal.accept_keep.tolist(),
             "converged": cal.convergence.get("converged"),
