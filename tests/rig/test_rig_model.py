@@ -137,3 +137,13 @@ def test_bench_rig_prints_the_issue_keys_and_writes_blind_predictions(tmp_path, 
     ]
     for r in rows:
         assert float(r["magnitude_q025_gmm"]) <= float(r["magnitude_q975_gmm"]) and 0 <= float(r["p_loaded_6gmm"]) <= 1
+
+
+def test_least_squares_reference_is_exact_on_a_noiseless_linear_rig(tmp_path):
+    from offline_tools.rig.estimators import least_squares_estimates
+
+    rng = np.random.default_rng(9)
+    rec = load_rig_data(write_csv(tmp_path / "f.csv", synthetic_rig(rng), rng))
+    model = affine_influence(rec, rec.conditions(labelled=True))
+    conds = ["A003", "B030", "B044"]
+    np.testing.assert_allclose(least_squares_estimates(model, rec, conds), rec.condition_unbalance(conds), atol=1e-8)
