@@ -63,7 +63,9 @@ def affine_influence(rec: RigRecords, train: list[str], **prior) -> InfluenceMod
         r = np.concatenate([rec.mean_x1(c, s) - m[s] - A[s] @ u_of[c] for s in SPEEDS])
         d, *_ = np.linalg.lstsq(G, r, rcond=None)
         offsets.append(d)
-    noise_share = sigma_e**2 / 3 * np.trace(np.linalg.inv(G.conj().T @ G)).real / 2  # per disk, mean of 3 repeats
+    # noise in a least-squares offset from 3-repeat means: E|d_k|^2 = sigma_e^2 / 3 [(G^H G)^-1]_kk, and
+    # trace (G^H G)^-1 = sum 1 / s_i^2 over G's singular values; per disk, the mean of the two
+    noise_share = sigma_e**2 / 3 * float(np.sum(np.linalg.svd(G, compute_uv=False) ** -2.0)) / 2
     tau2 = max(float(np.mean(np.abs(np.array(offsets)) ** 2)) - noise_share, 1e-6)
     return InfluenceModel(A, m, PriorSettings(sigma_e_um=sigma_e, tau_gmm=float(np.sqrt(tau2)), **prior))
 
