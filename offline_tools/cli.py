@@ -10,6 +10,7 @@ calibration   calibrate, calibration-report, bench dram
 bundle        bench bundle (export-bundle is its own console script)
 online        demo, experiment-online, bench online, bench edge (sim-sensor is its own console script;
               the edge runtime itself is edge_runtime/, `edge-diag`)
+rig           rig-sensitivity, bench rig (the RK-4 rig data, the ICM comparator, scoring)
 
 Every benchmark prints one JSON object as its last stdout line; progress and logs go to stderr.
 """
@@ -24,6 +25,7 @@ from .calibration import commands as calibration_commands
 from .online import commands as online_commands
 from .physics import commands as physics_commands
 from .physics.rotor_model import ModelFileError
+from .rig import commands as rig_commands
 from .surrogates import commands as surrogates_commands
 from .surrogates.gp_memory import InsufficientMemoryError
 from .uncertainty import commands as uncertainty_commands
@@ -38,6 +40,7 @@ STAGES = (
     calibration_commands,
     bundle_commands,
     online_commands,
+    rig_commands,
 )
 
 
