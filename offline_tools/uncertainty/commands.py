@@ -30,12 +30,15 @@ def _predictions(de_dir, corr_path, test_path):
     return out, outputs
 
 
-def _cmd_uq(args: argparse.Namespace) -> int:
-    from .experiment import evaluate, save_calibrators, write_figures
+def _evaluated(args: argparse.Namespace):
+    """The ensemble's predictions on the correction and test sets and Experiment 2.1's evaluation of
+    them (bin counts chosen by cross-validation over whole run-ups of the correction set):
+    ((corr_ds, corr), (test_ds, test), outputs, (report, calibrators, sweeps))."""
+    from .experiment import evaluate
 
     pairs, outputs = _predictions(args.de, args.correction, args.test)
     (corr_ds, corr), (test_ds, test) = pairs
-    report, cals, sweeps = evaluate(
+    result = evaluate(
         corr,
         test,
         outputs,
@@ -44,6 +47,13 @@ def _cmd_uq(args: argparse.Namespace) -> int:
         corr_groups=corr_ds.query,
         test_groups=test_ds.query,
     )
+    return (corr_ds, corr), (test_ds, test), outputs, result
+
+
+def _cmd_uq(args: argparse.Namespace) -> int:
+    from .experiment import save_calibrators, write_figures
+
+    (corr_ds, corr), (test_ds, test), outputs, (report, cals, sweeps) = _evaluated(args)
     q = int(test_ds.query[0])
     rows = test_ds.query == q
     order = np.argsort(test_ds.X[rows, 4])
@@ -100,23 +110,11 @@ def add_bench_args(b: argparse.ArgumentParser) -> None:
 
 def run_bench(args: argparse.Namespace) -> int:
     """`offline-tools bench uq`: raw vs BVS ENCE/ZVE."""
-    from .experiment import evaluate
-
     if not args.de:
         raise ValueError("bench uq needs --de (a trained deep-ensemble directory)")
     if not args.test:  # `bench --test` is shared with the surrogate benchmark, default None there
         args.test = str(DEFAULT_DATA / "test_10k.npz")
-    pairs, outputs = _predictions(args.de, args.correction, args.test)
-    (corr_ds, corr), (test_ds, test) = pairs
-    report, _, _ = evaluate(
-        corr,
-        test,
-        outputs,
-        eval_bins=args.eval_bins,
-        max_bins=args.max_bins,
-        corr_groups=corr_ds.query,
-        test_groups=test_ds.query,
-    )
+    report = _evaluated(args)[3][0]
     flat: dict = {"bin_choice": report["bin_choice"], "points_per_bin": report["points_per_bin"]}
     for name, r in report["outputs"].items():
         flat[f"ence_raw_{name}"] = r["ence"]["raw"]
