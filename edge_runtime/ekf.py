@@ -27,11 +27,26 @@ With P_cc = 0 (and C = 0) it is the textbook EKF update.
 
 Process noise adaptation: innovation-based covariance matching over a sliding window
 (Mohamed & Schwarz, "Adaptive Kalman filtering for INS/GPS", J. Geodesy 73, 193-203, 1999,
-eq. 29): Q_k = (1/N) sum_{j in window} dx_j dx_j^T with dx_j = K_j y_j, its diagonal floored
-at the bundle's process-noise floor. Chosen because the bundle's adaptation settings name a
-window (N frames), it needs no tuning constant beyond N, and it tracks exactly what the
-filter needs: when the truth moves (a lost blade fragment), the corrections grow and Q with
-them; when it stands still, Q falls back to the floor.
+eq. 29: Q = (1/N) sum dx_j dx_j^T, dx_j = K_j y_j), with the part of each correction that the
+filter's own prior uncertainty already explains removed, as in the covariance-matching
+estimator of Myers & Tapley ("Adaptive sequential estimation with unknown noise statistics",
+IEEE TAC 21(4), 520-523, 1976):
+
+    q_j = K_j (y_j y_j^T - S0_j) K_j^T,   S0_j = S_j - H_j Q_{j-1} H_j^T
+    Q_k = max(0, (1/N) sum_{j in window} q_j)   (eigenvalues clipped at 0), diagonal floored
+
+(always divided by N: before the window is full, e.g. after a (re)start, the missing frames
+count as no excess, so one noisy sample does not set Q on its own).
+
+S0 is the innovation covariance without the process noise: an innovation no larger than the
+prior P and R predict contributes nothing, a step in the truth contributes its excess. Why
+not the plain form: E[K y y^T K^T] = K S K^T = P^- - P^+ whatever Q is, so one large but
+expected correction (the first update after the grid first fix, whose P is a grid cell) sat in
+the window for N frames and kept Q, and the intervals, inflated long after it (measured:
+the location's process-noise std 5.7e-3 m per frame after the first fix, 10x the floor, and a
+20-frame plateau after each step; docs/hil.md). Chosen because the bundle's adaptation
+settings name a window (N frames), it needs no tuning constant beyond N, and it raises Q
+exactly when the innovations exceed what the filter expects (the truth moves).
 
 Iterated update (Bell & Cathey, "The iterated Kalman filter update as a Gauss-Newton method",
 IEEE TAC 38(2), 1993): h is relinearised at the iterate x_i,
@@ -81,6 +96,7 @@ __all__ = [
     "update",
     "iterated_update",
     "adapt_q",
+    "excess_correction",
 ]
 
 
@@ -127,9 +143,17 @@ class FilterState(NamedTuple):
     Q: np.ndarray
     """(n, n) process noise the next predict adds."""
     window: tuple[np.ndarray, ...]
-    """The last <= N corrections' outer products dx dx^T, (n, n) each."""
+    """The last <= N excess corrections q_j = K (y y^T - S0) K^T, (n, n) each."""
     k: int
     """Frames processed."""
+    pending: tuple[tuple[np.ndarray, float], ...] = ()
+    """The frames (z (m,) um, speed rad/s) gated as outliers in a row (tracker.py's mode check uses them)."""
+    rival: FilterState | None = None
+    """A second hypothesis tracked beside this one after a jump (tracker.py), or None."""
+    rival_llr: float = 0.0
+    """Log-likelihood ratio of the rival over this state, summed over the frames since it started."""
+    rival_frames: int = 0
+    """Frames the rival has been tracked."""
 
 
 class StepInfo(NamedTuple):
@@ -163,20 +187,30 @@ def predict(state: FilterState) -> FilterState:
     return state._replace(P=state.P + state.Q, k=state.k + 1)
 
 
-def adapt_q(state: FilterState, dx: np.ndarray | None, cfg: FilterConfig) -> FilterState:
-    """Append dx dx^T (if any) to the window and set Q = mean(window), diagonal floored (Mohamed & Schwarz)."""
+def adapt_q(state: FilterState, q: np.ndarray | None, cfg: FilterConfig) -> FilterState:
+    """Append the excess correction q (n, n) (if any) to the window; Q = mean(window), PSD, diagonal floored."""
     if cfg.window <= 0:
         return state._replace(Q=np.diag(cfg.q_floor))
     window = state.window
-    if dx is not None:
-        window = (*window, np.outer(dx, dx))[-cfg.window :]
-    Q = sum(window) / len(window) if window else np.zeros_like(state.P)
-    Q = np.array(Q, dtype=float)
+    if q is not None:
+        window = (*window, q)[-cfg.window :]
+    Q = np.zeros_like(state.P)
+    if window:
+        mean = sum(window) / cfg.window
+        w, V = np.linalg.eigh(0.5 * (mean + mean.T))
+        Q = (V * np.clip(w, 0.0, None)) @ V.T  # the nearest PSD matrix: negative excess is no process noise
     np.fill_diagonal(Q, np.maximum(np.diag(Q), cfg.q_floor))
     return state._replace(Q=Q, window=window)
 
 
+def excess_correction(K: np.ndarray, y: np.ndarray, S: np.ndarray, H: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """q = K (y y^T - S0) K^T with S0 = S - H Q H^T: the correction's excess over the prior's (n, n)."""
+    S0 = S - H @ Q @ H.T
+    return K @ (np.outer(y, y) - S0) @ K.T
+
+
 class _Gain(NamedTuple):
+    K: np.ndarray
     x: np.ndarray
     P: np.ndarray
     C: np.ndarray
@@ -210,7 +244,7 @@ def _schmidt(state: FilterState, z, h, H, Hc, R, cfg: FilterConfig) -> _Gain:
     P_new = (IKH @ P - KHc @ C.T) @ IKH.T - C_new @ KHc.T + K @ R @ K.T
     x_new = x + K @ y
     clipped = bool(np.any(x_new < cfg.low) or np.any(x_new > cfg.high))
-    return _Gain(np.clip(x_new, cfg.low, cfg.high), 0.5 * (P_new + P_new.T), C_new, y, S, nis, loglik, clipped)
+    return _Gain(K, np.clip(x_new, cfg.low, cfg.high), 0.5 * (P_new + P_new.T), C_new, y, S, nis, loglik, clipped)
 
 
 def update(
@@ -224,10 +258,10 @@ def update(
 ) -> tuple[FilterState, StepInfo]:
     """Schmidt-Kalman update of the predicted ``state`` with z (m,) um, h (m,), H (m, n), Hc (m, p), R (m, m)."""
     g = _schmidt(state, z, h, H, Hc, R, cfg)
-    dx = g.x - state.x
+    q = excess_correction(g.K, g.y, g.S, H, state.Q)
     if g.nis > cfg.gate(z.size):
-        return adapt_q(state, dx, cfg), StepInfo(g.y, g.S, g.nis, g.loglik, False, False)
-    new = adapt_q(state._replace(x=g.x, P=g.P, C=g.C), dx, cfg)
+        return adapt_q(state, q, cfg), StepInfo(g.y, g.S, g.nis, g.loglik, False, False)
+    new = adapt_q(state._replace(x=g.x, P=g.P, C=g.C), q, cfg)
     return new, StepInfo(g.y, g.S, g.nis, g.loglik, True, g.clipped)
 
 
@@ -250,8 +284,10 @@ def iterated_update(
     h, H, Hc, var = evaluate(x_bar)
     g = _schmidt(state, z, h, H, Hc, np.diag(sensor_var + var), cfg)
     first = g
+    # the adaptation sees the first linearisation's innovation (the one the gate judges)
+    q = excess_correction(g.K, g.y, g.S, H, state.Q)
     if g.nis > cfg.gate(z.size):
-        return adapt_q(state, g.x - x_bar, cfg), StepInfo(g.y, g.S, g.nis, g.loglik, False, False), 1
+        return adapt_q(state, q, cfg), StepInfo(g.y, g.S, g.nis, g.loglik, False, False), 1
     std = np.sqrt(np.clip(np.diag(g.P), 1e-300, None))
     it = 1
     # a first step within the posterior's standard deviation stays where the linearisation is
@@ -266,5 +302,5 @@ def iterated_update(
         g = _schmidt(state, z, h + H @ (x_bar - x_i), H, Hc, np.diag(sensor_var + var), cfg)
         if float(np.max(np.abs(g.x - x_i) / std)) < tol:
             break
-    new = adapt_q(state._replace(x=g.x, P=g.P, C=g.C), g.x - x_bar, cfg)
+    new = adapt_q(state._replace(x=g.x, P=g.P, C=g.C), q, cfg)
     return new, StepInfo(first.y, first.S, first.nis, first.loglik, True, g.clipped or first.clipped), it

@@ -4,22 +4,49 @@
 predicted state in one ONNX call, builds R = diag(sigma_s^2 + sigma_BVS^2), and updates.
 ``predict_only`` is the path for frames that must not move the state (out of domain, over
 budget): the covariance still grows by Q.
+
+Mode check after a jump: when a run of frames gated as outliers ends (the inflated Q lets an
+update through), the jump is absorbed: the run's excess corrections leave the adaptation window
+(Mohamed & Schwarz's window assumes the corrections in it are stationary; a jump kept Q, and
+the intervals, inflated for N frames after it). If the run had at least ``MODE_CHECK_RUN``
+frames, the grid over the state domain (acquire.py) is scored on the run's frames after its
+first (which may straddle the change) and the accepting frame; if the mode of that grid
+posterior is another state than the one the local update reached (outside the chi-square
+0.999 ellipse of their two covariances), both are tracked, a Gaussian sum of two components
+(Alspach & Sorenson, IEEE TAC 17(4), 1972) whose log weight ratio is the sum of their
+predictive log-likelihoods log N(y; 0, S): the rival replaces the main state once it leads by
+half that quantile, is dropped once it trails by as much, and after ``RIVAL_FRAMES`` frames
+the one ahead stays. The record shows the main state. Why: 1X amplitudes at two probes are
+locally ambiguous (more than one state fits them at one speed), and a Gauss-Newton update
+started at the old state converges to the nearest fit: on the ``segments`` scenario
+(location 0.70 -> 1.00 m) the filter settled at 0.57 m on 20 of 20 seeds, while over the
+segment the static posterior is 76 nats higher at 1.00 m. Which fit is right is only told
+apart by the speed variation of the following frames (measured: the 0.57 m state fits the
+first frames after the step better, 1.00 m the rest), hence a race, not a one-frame choice;
+the grid cell's coarse likelihood is not compared with the local state's directly.
 """
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
 
+from .acquire import Grid, grid_moments, grid_step, make_grid
 from .bundle import Bundle
-from .ekf import FilterConfig, FilterState, StepInfo, initial_state, iterated_update, predict
+from .ekf import FilterConfig, FilterState, StepInfo, adapt_q, initial_state, iterated_update, predict
+from .stats import chi2_ppf
 from .surrogate import SurrogateModel
 
-__all__ = ["filter_config", "prior", "track", "TrackResult", "MAX_ITER"]
+__all__ = ["filter_config", "prior", "track", "TrackResult", "MAX_ITER", "MODE_CHECK_RUN", "RIVAL_FRAMES"]
 
 MAX_ITER = 5
 """Most linearisations per update (iterated EKF)."""
+MODE_CHECK_RUN = 2
+"""Outliers in a row after which the state the filter accepts next is checked against the grid."""
+RIVAL_FRAMES = 20
+"""Most frames a rival hypothesis (a second mode after a jump) is tracked beside the main one."""
 
 
 class TrackResult(NamedTuple):
@@ -31,6 +58,8 @@ class TrackResult(NamedTuple):
     """(m,) prediction at the predicted state, um; None for a predict-only frame."""
     iterations: int
     """Linearisations (ONNX calls) the update used; 0 for a predict-only frame."""
+    reacquired: bool = False
+    """True when the mode check after a run of outliers restarted the filter from the grid posterior."""
 
 
 def filter_config(
@@ -77,6 +106,30 @@ def track(
 
     The update is the iterated one (ekf.iterated_update, ``max_iter`` 1: the plain EKF update).
     """
+    rival = state.rival
+    main, result = _track_one(state._replace(rival=None, rival_llr=0.0, rival_frames=0), z, speed_rad_s, model,
+                              cfg, predict_only, max_iter)
+    if rival is None:
+        return main, result
+    if result.info is None:  # predict-only: both hypotheses predict, the score stands
+        rival, _ = _track_one(rival, None, speed_rad_s, model, cfg, True, max_iter)
+        return main._replace(rival=rival, rival_llr=state.rival_llr, rival_frames=state.rival_frames), result
+    rival, r_result = _track_one(rival, z, speed_rad_s, model, cfg, False, max_iter)
+    iterations = result.iterations + r_result.iterations
+    # log Bayes factor of the rival over the main hypothesis: the sum of their predictive log-likelihoods
+    llr = state.rival_llr + r_result.info.log_likelihood - result.info.log_likelihood
+    frames = state.rival_frames + 1
+    decisive = 0.5 * _lr_gate(model.n)
+    if llr > decisive or (frames >= RIVAL_FRAMES and llr > 0.0):
+        return rival._replace(rival=None), result._replace(iterations=iterations, reacquired=True)
+    if llr < -decisive or frames >= RIVAL_FRAMES:
+        return main, result._replace(iterations=iterations)
+    return main._replace(rival=rival, rival_llr=llr, rival_frames=frames), result._replace(iterations=iterations)
+
+
+def _track_one(state: FilterState, z, speed_rad_s: float, model: SurrogateModel, cfg: FilterConfig,
+               predict_only: bool, max_iter: int) -> tuple[FilterState, TrackResult]:
+    """One hypothesis: predict, iterated update, outlier runs, the mode check after a run."""
     state = predict(state)
     if predict_only or z is None:
         return state, TrackResult(None, None, 0)
@@ -89,4 +142,34 @@ def track(
         return ev.h, ev.H, ev.Hc, ev.var
 
     state, info, iters = iterated_update(state, z, evaluate, cfg.sensor_var, cfg, max_iter=max_iter)
+    if not info.updated:
+        return state._replace(pending=(*state.pending, (z, float(speed_rad_s)))), TrackResult(info, first[0], iters)
+    pending = state.pending
+    if not pending:
+        return state, TrackResult(info, first[0], iters)
+    # a run of outliers ended: the jump is absorbed, its excess corrections leave the window
+    state = adapt_q(state._replace(pending=(), window=()), None, cfg)
+    if len(pending) < MODE_CHECK_RUN:
+        return state, TrackResult(info, first[0], iters)
+    gs = None
+    for z_j, w_j in (*pending[1:], (z, float(speed_rad_s))):
+        gs = grid_step(gs, z_j, w_j, model, _grid(model), cfg.sensor_var)
+    iters += len(pending)
+    x0, P0 = grid_moments(gs, _grid(model), basin=True)
+    d = x0 - state.x
+    if float(d @ np.linalg.solve(state.P + P0, d)) > _lr_gate(model.n):
+        # the grid's mode is another state: track both and let the next frames decide
+        return state._replace(rival=initial_state(x0, P0, model.p, cfg.q_floor)._replace(k=state.k)), \
+            TrackResult(info, first[0], iters)
     return state, TrackResult(info, first[0], iters)
+
+
+@functools.lru_cache(maxsize=8)
+def _lr_gate(n: int) -> float:
+    return chi2_ppf(0.999, n)
+
+
+@functools.lru_cache(maxsize=8)
+def _grid(model: SurrogateModel) -> Grid:
+    """The state-domain grid of a model (built once per model)."""
+    return make_grid(model)

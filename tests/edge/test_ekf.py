@@ -113,3 +113,58 @@ def test_step_change_is_reacquired(bundle, model):
     # within 15 frames of the step the truth is back inside 3 standard deviations, and stays
     assert max(errors[75:]) < 3.0, errors[60:]
     assert outliers >= 1
+
+
+def _speed(k: int) -> float:
+    """A slow speed variation, rad/s (as in the online experiment's scenarios): 3000 +- 300, 12.5 frames."""
+    return 3000.0 + 300.0 * np.sin(2 * np.pi * k / 12.5)
+
+
+def test_adaptation_stays_at_the_floor_while_the_truth_stands_still(bundle, model):
+    # the first updates from a broad covariance make large but expected corrections: they are
+    # no process noise (the plain Mohamed-Schwarz window kept Q at ~10x the floor for N frames)
+    rng = np.random.default_rng(7)
+    cfg = filter_config(bundle, model)
+    truth = np.array([3e-4, 0.75])
+    state = initial_state(np.array([3.05e-4, 0.755]), np.diag([1e-10, 1e-4]), model.p, cfg.q_floor)  # 0.5 sd off
+    for k in range(40):
+        speed = _speed(k)
+        z = model.predict(truth, speed)[0] + rng.normal(0, 0.01, 2)
+        state, res = track(state, z, speed, model, cfg)
+        assert res.info.updated
+        np.testing.assert_allclose(np.diag(state.Q), cfg.q_floor, rtol=0.5)
+    assert np.all(np.abs(state.x - truth) < 3 * np.sqrt(np.diag(state.P))), (state.x, truth)
+
+
+def test_after_a_step_is_absorbed_q_returns_to_the_floor(bundle, model):
+    rng = np.random.default_rng(8)
+    cfg = filter_config(bundle, model)
+    state = initial_state(np.array([1e-4, 0.8]), np.diag([1e-12, 1e-6]), model.p, cfg.q_floor)
+    truth, outliers = np.array([1e-4, 0.8]), 0
+    for k in range(60):
+        if k == 20:
+            truth = np.array([5e-4, 0.8])
+        speed = _speed(k)
+        z = model.predict(truth, speed)[0] + rng.normal(0, 0.01, 2)
+        state, res = track(state, z, speed, model, cfg)
+        outliers += not res.info.updated
+        if k >= 35:  # the step was gated, then absorbed; its corrections no longer inflate Q
+            np.testing.assert_allclose(np.diag(state.Q), cfg.q_floor, rtol=0.5)
+            assert abs(state.x[0] - truth[0]) < 3 * np.sqrt(state.P[0, 0]), (k, state.x)
+    assert outliers >= 1
+
+
+def test_a_location_step_to_a_second_mode_is_not_followed_to_the_nearest_fit(bundle, model):
+    # 1X amplitudes at two probes: after 0.70 -> 1.00 m the local update from 0.70 m converges
+    # to a second fit near 0.58 m; the mode check after the outlier run finds 1.00 m
+    rng = np.random.default_rng(9)
+    cfg = filter_config(bundle, model)
+    truth = np.array([4e-4, 0.7])
+    state = initial_state(truth, np.diag([1e-12, 1e-6]), model.p, cfg.q_floor)
+    for k in range(60):
+        if k == 20:
+            truth = np.array([4e-4, 1.0])
+        speed = _speed(k)
+        z = model.predict(truth, speed)[0] + rng.normal(0, 0.01, 2)
+        state, res = track(state, z, speed, model, cfg)
+    assert abs(state.x[1] - 1.0) < 3 * np.sqrt(state.P[1, 1]), (state.x, np.sqrt(np.diag(state.P)))
