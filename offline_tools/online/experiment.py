@@ -53,6 +53,8 @@ def run_experiment(scenario: str = "segments", seeds: int = 50, chains: int = 4,
     latencies = cov.pop("latencies_ms") + [r.total_ms for r in records]
     diffs = [d for s in segments for d in s["mean_diff_in_dram_sd"]]
     ratios = [r for s in segments for r in s["sd_ratio"]]
+    t_diffs = [d for s in segments for d in s["tracker_mean_diff_in_dram_sd"]]
+    t_ratios = [r for s in segments for r in s["tracker_sd_ratio"]]
     ekf = float(np.mean([r.filter_ms for r in records])) * 1e-3
     dram = float(np.mean([s["dram_s"] for s in segments]))
     bench = {
@@ -62,6 +64,9 @@ def run_experiment(scenario: str = "segments", seeds: int = 50, chains: int = 4,
         "max_mean_diff_in_dram_sd_magnitude": float(max(s["mean_diff_in_dram_sd"][0] for s in segments)),
         "sd_ratio_min": float(min(ratios)),
         "sd_ratio_max": float(max(ratios)),
+        "tracker_max_mean_diff_in_dram_sd": float(max(t_diffs)),
+        "tracker_sd_ratio_min": float(min(t_ratios)),
+        "tracker_sd_ratio_max": float(max(t_ratios)),
         "ekf_s_per_update": ekf,
         "dram_s_per_update": dram,
         "speedup": dram / ekf,

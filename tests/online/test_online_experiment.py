@@ -49,8 +49,11 @@ def test_compare_segments_reports_each_segment(spec, solver, bundle):
     for s, truth in zip(out, (3e-4, 5e-4), strict=True):
         assert s["frames"] == len(segment_frames(recs, s["segment"]))
         assert abs(s["dram_mean"][0] - truth) < 0.05 * truth  # DRAM on the frames finds the true magnitude
-        assert len(s["mean_diff_in_dram_sd"]) == len(s["sd_ratio"]) == 2
+        assert len(s["mean_diff_in_dram_sd"]) == len(s["sd_ratio"]) == len(s["tracker_sd_ratio"]) == 2
         assert s["dram_s"] > 0 and s["ekf_s_per_update"] > 0
+        # the static EKF (Q = 0) keeps every frame's information; the random-walk tracker forgets
+        assert abs(s["ekf_mean"][0] - truth) < 3 * s["ekf_sd"][0] + 0.01 * truth
+        assert s["ekf_sd"][0] < s["tracker_sd"][0]
 
 
 def test_run_experiment_writes_the_report(tmp_path, spec):
@@ -59,7 +62,8 @@ def test_run_experiment_writes_the_report(tmp_path, spec):
     res = run_experiment(str(sc), seeds=1, chains=2, dram_burn=100, dram_keep=100, out=tmp_path / "out")
     b = res["benchmark"]
     for key in ("max_mean_diff_in_dram_sd", "sd_ratio_min", "sd_ratio_max", "ekf_s_per_update", "dram_s_per_update",
-                "speedup", "coverage_95"):
+                "speedup", "coverage_95", "tracker_max_mean_diff_in_dram_sd", "tracker_sd_ratio_min",
+                "tracker_sd_ratio_max"):
         assert isinstance(b[key], float), key
     assert b["speedup"] == pytest.approx(b["dram_s_per_update"] / b["ekf_s_per_update"])
     assert 0.0 <= b["coverage_95"] <= 1.0 and res["coverage"]["checkpoints"] == 2
