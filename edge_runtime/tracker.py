@@ -10,7 +10,8 @@ update through), the jump is absorbed: the run's excess corrections leave the ad
 (Mohamed & Schwarz's window assumes the corrections in it are stationary; a jump kept Q, and
 the intervals, inflated for N frames after it). If the run had at least ``MODE_CHECK_RUN``
 frames, the grid over the state domain (acquire.py) is scored on the run's frames after its
-first (which may straddle the change) and the accepting frame; if the mode of that grid
+first (which may straddle the change; at most the last ``MODE_CHECK_FRAMES`` - 1) and the
+accepting frame; if the mode of that grid
 posterior is another state than the one the local update reached (outside the chi-square
 0.999 ellipse of their two covariances), both are tracked, a Gaussian sum of two components
 (Alspach & Sorenson, IEEE TAC 17(4), 1972) whose log weight ratio is the sum of their
@@ -39,12 +40,16 @@ from .ekf import FilterConfig, FilterState, StepInfo, adapt_q, initial_state, it
 from .stats import chi2_ppf
 from .surrogate import SurrogateModel
 
-__all__ = ["filter_config", "prior", "track", "TrackResult", "MAX_ITER", "MODE_CHECK_RUN", "RIVAL_FRAMES"]
+__all__ = ["filter_config", "prior", "track", "TrackResult", "MAX_ITER", "MODE_CHECK_RUN", "MODE_CHECK_FRAMES",
+           "RIVAL_FRAMES"]
 
 MAX_ITER = 5
 """Most linearisations per update (iterated EKF)."""
 MODE_CHECK_RUN = 2
 """Outliers in a row after which the state the filter accepts next is checked against the grid."""
+MODE_CHECK_FRAMES = 4
+"""Most frames (the last of the run and the accepting one) the mode check scores on the grid: one
+1024-row ONNX call each, ~10-30 ms, so the frame that ends a long run stays well inside the budget."""
 RIVAL_FRAMES = 20
 """Most frames a rival hypothesis (a second mode after a jump) is tracked beside the main one."""
 
@@ -152,9 +157,10 @@ def _track_one(state: FilterState, z, speed_rad_s: float, model: SurrogateModel,
     if len(pending) < MODE_CHECK_RUN:
         return state, TrackResult(info, first[0], iters)
     gs = None
-    for z_j, w_j in (*pending[1:], (z, float(speed_rad_s))):
+    frames = (*pending[1:][-MODE_CHECK_FRAMES + 1 :], (z, float(speed_rad_s)))
+    for z_j, w_j in frames:
         gs = grid_step(gs, z_j, w_j, model, _grid(model), cfg.sensor_var)
-    iters += len(pending)
+    iters += len(frames)
     x0, P0 = grid_moments(gs, _grid(model), basin=True)
     d = x0 - state.x
     if float(d @ np.linalg.solve(state.P + P0, d)) > _lr_gate(model.n):
