@@ -56,6 +56,9 @@ def run_experiment(scenario: str = "segments", seeds: int = 50, chains: int = 4,
     t_diffs = [d for s in segments for d in s["tracker_mean_diff_in_dram_sd"]]
     t_ratios = [r for s in segments for r in s["tracker_sd_ratio"]]
     ekf = float(np.mean([r.filter_ms for r in records])) * 1e-3
+    # the mean holds the few costly frames (grid first fix: 3 x 1024-row ONNX calls; the mode check
+    # after a jump); the median is a steady-state update
+    ekf_median = float(np.median([r.filter_ms for r in records])) * 1e-3
     dram = float(np.mean([s["dram_s"] for s in segments]))
     bench = {
         "scenario": sc.name,
@@ -70,6 +73,8 @@ def run_experiment(scenario: str = "segments", seeds: int = 50, chains: int = 4,
         "ekf_s_per_update": ekf,
         "dram_s_per_update": dram,
         "speedup": dram / ekf,
+        "ekf_s_per_update_median": ekf_median,
+        "speedup_median": dram / ekf_median,
         "coverage_95": cov["coverage_95"],
         "coverage_95_location": cov["coverage_95_location"],
         "coverage_95_per_frame": cov["coverage_95_per_frame"],
