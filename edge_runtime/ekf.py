@@ -62,7 +62,7 @@ micrometres), so a single linearisation at a distant prior mean can jump to a wr
 a collapsed covariance; Gauss-Newton iterations land on the posterior mode instead.
 
 Gating: NIS = y^T S^-1 y beyond the chi-square quantile (m dof, ``gate_prob``) marks the frame an
-outlier: the state is not updated (predict-only), but its correction K y still enters the
+outlier: the state is not updated (predict-only), but its excess correction still enters the
 adaptation window, so a real step change inflates Q until it passes the gate.
 
 Constraints: after the update the mean is clipped into the training domain [low, high] of each
