@@ -53,7 +53,12 @@ def run_experiment(scenario: str = "segments", seeds: int = 50, chains: int = 4,
     latencies = cov.pop("latencies_ms") + [r.total_ms for r in records]
     diffs = [d for s in segments for d in s["mean_diff_in_dram_sd"]]
     ratios = [r for s in segments for r in s["sd_ratio"]]
+    t_diffs = [d for s in segments for d in s["tracker_mean_diff_in_dram_sd"]]
+    t_ratios = [r for s in segments for r in s["tracker_sd_ratio"]]
     ekf = float(np.mean([r.filter_ms for r in records])) * 1e-3
+    # the mean holds the few costly frames (grid first fix: 3 x 1024-row ONNX calls; the mode check
+    # after a jump); the median is a steady-state update
+    ekf_median = float(np.median([r.filter_ms for r in records])) * 1e-3
     dram = float(np.mean([s["dram_s"] for s in segments]))
     bench = {
         "scenario": sc.name,
@@ -62,9 +67,14 @@ def run_experiment(scenario: str = "segments", seeds: int = 50, chains: int = 4,
         "max_mean_diff_in_dram_sd_magnitude": float(max(s["mean_diff_in_dram_sd"][0] for s in segments)),
         "sd_ratio_min": float(min(ratios)),
         "sd_ratio_max": float(max(ratios)),
+        "tracker_max_mean_diff_in_dram_sd": float(max(t_diffs)),
+        "tracker_sd_ratio_min": float(min(t_ratios)),
+        "tracker_sd_ratio_max": float(max(t_ratios)),
         "ekf_s_per_update": ekf,
         "dram_s_per_update": dram,
         "speedup": dram / ekf,
+        "ekf_s_per_update_median": ekf_median,
+        "speedup_median": dram / ekf_median,
         "coverage_95": cov["coverage_95"],
         "coverage_95_location": cov["coverage_95_location"],
         "coverage_95_per_frame": cov["coverage_95_per_frame"],
