@@ -16,6 +16,7 @@ Decoding is not done here (receive.py).
 from __future__ import annotations
 
 import errno
+import logging
 import os
 import time
 from abc import ABC, abstractmethod
@@ -27,6 +28,7 @@ from .errors import LinkLost, PortNotFound, TransportError
 __all__ = ["Link", "SerialLink", "ReplayLink", "CanLink"]
 
 READ_CHUNK = 1 << 16
+log = logging.getLogger("edge_runtime")
 
 
 class Link(ABC):
@@ -146,6 +148,21 @@ class ReplayLink(Link):
             f.close()
 
 
+class _ErrorPause:
+    """A python-can listener that handles the notifier thread's receive errors by pausing.
+
+    Handled, the error does not end the notifier thread with a traceback on stderr (an
+    adapter pulled out is not a crash); the notifier still records it (``exception``), which
+    ``CanLink.read`` turns into LinkLost, and the pause keeps its retries from spinning.
+    """
+
+    def __call__(self, msg: object) -> None:
+        """Messages go to the BufferedReader; nothing to do here."""
+
+    def on_error(self, exc: Exception) -> None:
+        time.sleep(0.05)
+
+
 class CanLink(Link):
     """A python-can bus; classic messages and, with ``fd``, ISO-TP frames of ``nodes``."""
 
@@ -179,7 +196,7 @@ class CanLink(Link):
         except can.CanError as err:
             raise TransportError(f"cannot open CAN bus {self.name}: {err}") from err
         self._reader = can.BufferedReader()
-        self._notifier = can.Notifier(self._bus, [self._reader], timeout=0.05)
+        self._notifier = can.Notifier(self._bus, [self._reader, _ErrorPause()], timeout=0.05)
         if self.fd:
             from firmware_protocol.isotp_link import make_isotp_stack
 
@@ -209,13 +226,34 @@ class CanLink(Link):
                 return out
 
     def close(self) -> None:
-        for _, stack in self._stacks:
-            stack.stop()
-        self._stacks = []
+        """Release the bus; never raises for an adapter that has vanished (nothing left to release).
+
+        A pulled USB-CAN adapter (slcan's serial port gone) makes ``shutdown`` fail while it
+        sends the adapter its close command, before python-can closes the port; the port is
+        then closed here, so a link that flaps does not leak a descriptor per reconnect.
+        """
+        import can
+
+        stacks, self._stacks = self._stacks, []
         notifier, self._notifier = self._notifier, None
-        if notifier is not None:
-            notifier.stop()
         bus, self._bus = self._bus, None
-        if bus is not None:
-            bus.shutdown()
         self._reader = None
+        try:
+            for _, stack in stacks:
+                stack.stop()
+            if notifier is not None:
+                notifier.stop()
+        except (can.CanError, OSError) as err:
+            log.info("CAN bus %s: stopping its receivers failed (%s); the adapter is gone", self.name, err)
+        if bus is None:
+            return
+        try:
+            bus.shutdown()
+        except (can.CanError, OSError) as err:
+            log.info("CAN bus %s: shutdown failed (%s); the adapter is gone", self.name, err)
+            port = getattr(bus, "serialPortOrig", None)  # python-can's slcan (and other serial adapters)
+            if port is not None:
+                try:
+                    port.close()
+                except OSError:
+                    pass  # its descriptor is already invalid

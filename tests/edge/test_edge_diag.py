@@ -355,3 +355,64 @@ def test_slcan_adapter_on_a_pty(tmp_path, model):
     assert result["rc"] == 0
     est = [r for r in _lines(out) if r["type"] == "estimate"]
     assert len(est) == 8 and {r["node"] for r in est} == {1}
+
+
+def _slcan_summaries(model, master: int, seqs: range, rng) -> None:
+    """Play an slcan adapter on the pty master: classic-CAN 't' frames of 1X summaries from node 1."""
+    for k in seqs:
+        w = rng.uniform(1000, 3500)
+        amp_acc = model.predict(TRUTH, w)[0] * 1e-6 * w**2
+        s = Summary1X(k, k * 800_000, amp_acc, rng.uniform(0, 6, 2), w, window_s=0.8, node=1)
+        for m in frame_to_can(s, node_id=1):
+            os.write(master, f"t{m.arbitration_id:03X}{len(m.data)}{m.data.hex().upper()}\r".encode())
+        time.sleep(0.01)
+
+
+def test_slcan_adapter_pulled_mid_run_is_a_lost_link_and_reconnects(tmp_path, model):
+    # a USB-CAN adapter speaking slcan disappears (its pty closes) and comes back under the same
+    # name (udev's by-id link repointed): edge-diag must reconnect, not die with exit code 1
+    link = tmp_path / "ttySLCAN"
+    out = tmp_path / "out.jsonl"
+    ptys = [os.openpty()]
+    for fd in ptys[0]:
+        tty.setraw(fd)
+    os.symlink(os.ttyname(ptys[0][1]), link)
+    runners, result = [], {}
+
+    def run():
+        result["rc"] = cli.main(["--can-interface", "slcan", "--can-channel", f"{link}@115200",
+                                 "--output", str(out), "--max-frames", "8"], runner_hook=runners.append)
+
+    t = threading.Thread(target=run)
+    t.start()
+    rng = np.random.default_rng(5)
+    try:
+        time.sleep(1.5)
+        _slcan_summaries(model, ptys[0][0], range(4), rng)
+        _wait_lines(out, 4)
+        for fd in ptys[0]:  # the adapter is pulled: both ends of its pty go away
+            os.close(fd)
+        ptys.clear()
+        time.sleep(1.0)
+        assert t.is_alive()  # still running (reconnecting), not ended by a dead reader thread
+        ptys.append(os.openpty())
+        for fd in ptys[0]:
+            tty.setraw(fd)
+        tmp = tmp_path / "ttySLCAN.new"
+        os.symlink(os.ttyname(ptys[0][1]), tmp)
+        os.replace(tmp, link)
+        time.sleep(3.0)  # the backoff reopens it
+        _slcan_summaries(model, ptys[0][0], range(4, 8), rng)
+        t.join(timeout=30)
+    finally:
+        if t.is_alive():
+            runners[0].stop()
+            t.join()
+        for pair in ptys:
+            for fd in pair:
+                os.close(fd)
+    assert result["rc"] == 0
+    lines = _lines(out)
+    assert lines[-1]["exit_reason"] == "max_frames" and lines[-1]["reconnects"] >= 1
+    est = [r for r in lines if r["type"] == "estimate"]
+    assert [r["seq"] for r in est] == list(range(8))
