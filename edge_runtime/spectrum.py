@@ -70,7 +70,8 @@ class OneX:
 def synchronous_1x(acc: np.ndarray, fs: float, edges_s: np.ndarray) -> tuple[np.ndarray, float]:
     """(complex 1X (C,) in the channels' unit, speed rad/s) from samples between keyphasor edges.
 
-    acc : (N, C) float, each channel's SI unit; fs : sample rate, Hz; edges_s : (E >= 2,) edge
+    acc : (N, C) real, each channel's unit (the result is linear in ``acc``: integer counts may
+    be passed and the result scaled afterwards); fs : sample rate, Hz; edges_s : (E >= 2,) edge
     times after the first sample, s, strictly increasing.
 
     Within revolution k the angle is linear, theta = 2 pi (k + (t - t_k) / (t_{k+1} - t_k)), so
@@ -84,15 +85,22 @@ def synchronous_1x(acc: np.ndarray, fs: float, edges_s: np.ndarray) -> tuple[np.
     if i1 - i0 < 4:
         raise ValueError("fewer than 4 samples between the first and last keyphasor edge")
     tt = np.arange(i0, i1 + 1) / fs
-    k = np.clip(np.searchsorted(edges_s, tt, side="right") - 1, 0, revs - 1)
-    period = edges_s[k + 1] - edges_s[k]
-    theta = 2.0 * math.pi * (k + (tt - edges_s[k]) / period)
+    # revolution of each sample (edges at or before it, minus 1): the E edges are located among
+    # the N sorted sample times and counted up, cheaper than N searches among the edges
+    first = np.searchsorted(tt, edges_s, side="left")
+    k = np.cumsum(np.bincount(first, minlength=tt.size + 1)[: tt.size]) - 1
+    np.clip(k, 0, revs - 1, out=k)
+    period = np.diff(edges_s)[k]
+    frac = (tt - edges_s[k]) / period  # angle within the revolution, turns: cos(2 pi (k + f)) = cos(2 pi f)
     dtheta = (2.0 * math.pi / fs) / period
     # the end samples cover only [t0, t_i0 + dt/2] and [t_i1 - dt/2, t1]
     dtheta[0] *= (tt[0] - t0) * fs + 0.5
     dtheta[-1] *= (t1 - tt[-1]) * fs + 0.5
+    # cos/sin in float32 (numpy's SIMD float32 kernels, ~10x the float64 ones): on the reduced
+    # angle in [0, 2 pi) the rounding is < 5e-7 rad, far below the 1X's noise and the 0.5 % / 0.5 deg targets
+    phase = ((2.0 * math.pi) * frac).astype(np.float32)
     seg = acc[i0 : i1 + 1]
-    x = (np.cos(theta) * dtheta) @ seg - 1j * ((np.sin(theta) * dtheta) @ seg)
+    x = (np.cos(phase) * dtheta) @ seg - 1j * ((np.sin(phase) * dtheta) @ seg)
     return x / (math.pi * revs), 2.0 * math.pi * revs / (t1 - t0)
 
 
@@ -148,15 +156,16 @@ def one_x(block: AccelBlock) -> OneX:
 
     ValueError when neither is possible (no edges and no reported speed, a speed above Nyquist).
     """
-    values = channel_values(block)
     fs = float(block.sample_rate_hz)
     edges = edge_times_s(block)
     if edges is not None and edges.size >= 2:
-        x, speed = synchronous_1x(values, fs, edges)
+        # linear in the samples: project the int16 counts, scale the C results (not the N x C samples)
+        x, speed = synchronous_1x(block.samples, fs, edges)
+        x = x * block.scale.astype(np.float64)
         return check_one_x(OneX(block_one_x_to_displacement_um(block, x, speed, True), speed, "synchronous", True))
     if block.speed_rad_s is None or not block.speed_rad_s > 0:
         raise ValueError("block has neither two keyphasor edges nor a reported speed: no 1X")
-    x, speed, flags = fft_1x(values, fs, float(block.speed_rad_s))
+    x, speed, flags = fft_1x(channel_values(block), fs, float(block.speed_rad_s))
     return check_one_x(OneX(block_one_x_to_displacement_um(block, x, speed, False), speed, "fft", False, flags))
 
 

@@ -88,6 +88,7 @@ class SurrogateModel:
         c_range = np.array([by[q]["high"] - by[q]["low"] for q in self.consider_names], dtype=float)
         self._c_step = np.maximum(np.sqrt(np.clip(np.diag(self.c_cov), 0, None)), STATE_STEP_FRAC * c_range)
         self._x_step = STATE_STEP_FRAC * (self.high - self.low)
+        self._stencil_template()
         self.outputs = self._output_specs(cfg)
         self.needs_phase = any(o.part != "amplitude" for o in self.outputs)
         self._envelope_speeds, self._envelope = self._build_envelope()
@@ -142,23 +143,46 @@ class SurrogateModel:
         mean, _, var = self.bundle.predict(self._rows(X, self.c_mean[None, :], speed))
         return mean, var
 
-    def evaluate(self, x: np.ndarray, speed: float) -> Evaluation:
-        """h, H, Hc and variance at x (n,) and speed rad/s, from one batched ONNX call."""
+    def _stencil_template(self) -> None:
+        """The parts of the Jacobian stencil that do not change from frame to frame, built once.
+
+        Rows: 0 the point, 1 + 2i / 2 + 2i state i up / down, then the consider parameters' pairs;
+        the consider columns (mean +- step) are fixed, the state and speed columns are filled per frame.
+        """
         n, p = self.n, self.p
-        lo_x = np.maximum(x - self._x_step, self.low)
-        hi_x = np.minimum(x + self._x_step, self.high)
-        X = np.repeat(x[None, :], 1 + 2 * (n + p), axis=0)
-        C = np.repeat(self.c_mean[None, :], 1 + 2 * (n + p), axis=0)
-        for i in range(n):
-            X[1 + 2 * i, i], X[2 + 2 * i, i] = hi_x[i], lo_x[i]
+        rows = 1 + 2 * (n + p)
+        C = np.repeat(self.c_mean[None, :], rows, axis=0)
         for j in range(p):
             C[1 + 2 * (n + j), j] += self._c_step[j]
             C[2 + 2 * (n + j), j] -= self._c_step[j]
-        mean, _, var = self.bundle.predict(self._rows(X, C, speed))
+        self._stencil = self._rows(np.zeros((rows, n)), C, 0.0)
+        self._up_rows = 1 + 2 * np.arange(n)
+        cfg = self.bundle.config["surrogate"]
+        self._onnx_in, self._onnx_out = cfg["onnx_input"], list(cfg["onnx_outputs"])
+
+    def evaluate(self, x: np.ndarray, speed: float) -> Evaluation:
+        """h, H, Hc and variance at x (n,) and speed rad/s, from one batched ONNX call.
+
+        The stencil's rows go to the session directly (float32, as ``Bundle.predict`` sends them);
+        the BVS correction is applied to the centre row only, the one whose variance is used.
+        """
+        n = self.n
+        x = np.asarray(x, dtype=float)
+        lo_x = np.maximum(x - self._x_step, self.low)
+        hi_x = np.minimum(x + self._x_step, self.high)
+        rows = self._stencil.copy()
+        rows[:, self._idx_state] = x
+        rows[self._up_rows, self._idx_state] = hi_x
+        rows[self._up_rows + 1, self._idx_state] = lo_x
+        rows[:, self._idx_speed] = speed
+        mean32, var32 = self.bundle.session.run(self._onnx_out, {self._onnx_in: rows.astype(np.float32)})
+        mean = mean32.astype(np.float64)
+        var0 = var32[0].astype(np.float64)
+        var = np.array([c.transform(var0[j : j + 1])[0] for j, c in enumerate(self.bundle.calibrators)])
         dx = np.where(hi_x > lo_x, hi_x - lo_x, 1.0)
         H = ((mean[1 : 1 + 2 * n : 2] - mean[2 : 2 + 2 * n : 2]) / dx[:, None]).T
         Hc = ((mean[1 + 2 * n :: 2] - mean[2 + 2 * n :: 2]) / (2.0 * self._c_step[:, None])).T
-        return Evaluation(h=mean[0], H=H.reshape(-1, n), Hc=Hc.reshape(-1, p), var=var[0])
+        return Evaluation(h=mean[0], H=H.reshape(-1, n), Hc=Hc.reshape(-1, self.p), var=var)
 
     def _build_envelope(self, speeds: int = 64, per_dim: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(speeds (S,), largest |prediction| (S, m) um) over a grid of the state domain, one ONNX call."""
