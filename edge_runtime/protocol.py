@@ -14,6 +14,7 @@ direction of rotation is not used by the filter).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -24,10 +25,9 @@ from firmware_protocol import (
     DecodeError,
     DeviceInfo,
     Health,
+    Quantity,
     Status,
     Summary1X,
-    canonical_phase_lag,
-    one_x_to_displacement,
     summary_displacement,
 )
 
@@ -70,6 +70,11 @@ def _phasor_um(amp_m: np.ndarray, lag: np.ndarray | None) -> np.ndarray:
     return amp_m * 1e6 * (1.0 if lag is None else np.exp(-1j * lag))
 
 
+_POWER = np.zeros(max(Quantity) + 1, dtype=np.int64)
+_POWER[Quantity.ACCELERATION], _POWER[Quantity.VELOCITY] = 2, 1
+"""Per quantity code, the power k of (j Omega)^k that turns its 1X into displacement."""
+
+
 def block_one_x_to_displacement_um(block: AccelBlock, x: np.ndarray, speed_rad_s: float,
                                    referenced: bool) -> np.ndarray:
     """Complex 1X displacement (C,) micrometres 0-peak from a block's complex 1X ``x`` (C,).
@@ -77,15 +82,25 @@ def block_one_x_to_displacement_um(block: AccelBlock, x: np.ndarray, speed_rad_s
     ``x`` is in each channel's SI unit, with ``Re(x exp(j theta))`` the channel's 1X; when
     ``referenced`` its angle is relative to the keyphasor, the channels' group delays are
     removed and the result carries the canonical lag; otherwise only the amplitude is meaningful
-    (phase 0).
+    (phase 0). ValueError when the speed is not finite and > 0.
+
+    This is ``firmware_protocol.receiver``'s conversion (``canonical_phase_lag`` then
+    ``one_x_to_displacement``, PROTOCOL.md 3.5) in its complex form, per frame on the hot path,
+
+        D = x exp(j Omega tau) / (j Omega)^k,     k = 2 acceleration, 1 velocity, 0 displacement,
+
+    without their argument checks: a decoded block's quantity codes and group delays were
+    checked when it was built (``AccelBlock``); equal to the receiver's to rounding (tested).
     """
-    amp = np.abs(x)
-    lag = None
-    if referenced:
-        lag = canonical_phase_lag(np.mod(-np.angle(x), 2 * np.pi), speed_rad_s, block.group_delay_s)
-    amp_m, lag_d = one_x_to_displacement(amp, np.zeros_like(amp) if lag is None else lag, block.quantity,
-                                         speed_rad_s)
-    return _phasor_um(amp_m, None if lag is None else lag_d)
+    omega = abs(float(speed_rad_s))
+    if not (omega > 0 and math.isfinite(omega)):
+        raise ValueError(f"speed_rad_s={speed_rad_s!r}: converting to displacement needs a speed > 0")
+    power = _POWER[block.quantity]
+    scale = 1e6 / omega**power
+    if not referenced:
+        return (np.abs(x) * scale).astype(np.complex128)
+    tau = block.group_delay_s.astype(np.float64)
+    return x * scale * np.exp(1j * (omega * tau - power * (math.pi / 2)))
 
 
 def summary_displacement_um(s: Summary1X) -> tuple[np.ndarray, bool]:

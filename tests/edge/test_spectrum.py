@@ -7,8 +7,12 @@ import math
 import numpy as np
 import pytest
 from edge_signals import synthetic_block
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from edge_runtime.protocol import block_one_x_to_displacement_um
 from edge_runtime.spectrum import one_x
+from firmware_protocol import AccelBlock, Quantity, canonical_phase_lag, one_x_to_displacement
 
 
 def _errors(keyphasor: bool, trials: int = 40):
@@ -55,3 +59,36 @@ def test_no_1x_without_edges_or_speed():
     bare = AccelBlock(0, 0, block.sample_rate_hz, block.scale, block.samples)
     with pytest.raises(ValueError, match="neither"):
         one_x(bare)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    quantities=st.lists(st.sampled_from(list(Quantity)), min_size=1, max_size=4),
+    data=st.data(),
+    speed=st.floats(1.0, 6000.0),
+    referenced=st.booleans(),
+)
+def test_block_conversion_to_displacement_equals_the_protocol_receivers(quantities, data, speed, referenced):
+    # protocol.py's complex form must be firmware_protocol.receiver's canonical_phase_lag + one_x_to_displacement
+    c = len(quantities)
+    delays = np.array(data.draw(st.lists(st.floats(0.0, 1e-3), min_size=c, max_size=c)), dtype=np.float32)
+    re = np.array(data.draw(st.lists(st.floats(-1e3, 1e3), min_size=c, max_size=c)))
+    im = np.array(data.draw(st.lists(st.floats(-1e3, 1e3), min_size=c, max_size=c)))
+    x = re + 1j * im
+    block = AccelBlock(0, 0, 5120.0, np.full(c, 1e-3, np.float32), np.zeros((64, c), np.int16), speed,
+                       quantity=np.array(quantities, np.uint8), group_delay_s=delays)
+    got = block_one_x_to_displacement_um(block, x, speed, referenced)
+    if referenced:
+        lag = canonical_phase_lag(np.mod(-np.angle(x), 2 * np.pi), speed, block.group_delay_s)
+    else:
+        lag = np.zeros(c)
+    amp_m, lag_d = one_x_to_displacement(np.abs(x), lag, block.quantity, speed)
+    want = amp_m * 1e6 * (np.exp(-1j * lag_d) if referenced else 1.0)
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * float(np.max(np.abs(want), initial=0.0)))
+
+
+def test_block_conversion_refuses_a_speed_that_is_not_positive():
+    block = AccelBlock(0, 0, 5120.0, np.full(2, 1e-3, np.float32), np.zeros((64, 2), np.int16), 100.0)
+    for bad in (0.0, math.nan, math.inf):
+        with pytest.raises(ValueError, match="speed"):
+            block_one_x_to_displacement_um(block, np.ones(2, complex), bad, True)
