@@ -150,14 +150,17 @@ class Pipeline:
             return None
         return self.seq.update(rec.node, rec.item)
 
-    def handle(self, rec: Received, decode_s: float = 0.0, *, seq_status: str | None = None) -> dict | None:
+    def handle(self, rec: Received, decode_s: float = 0.0, *, seq_status: str | None = None,
+               decode_cpu_s: float | None = None) -> dict | None:
         """Process one received item; the estimate record of a frame with a 1X, else None.
 
-        ``seq_status``: what :meth:`observe` said when the runner's reader saw it; None: observe now.
-        A duplicate (the same seq twice: a repeated transmission) is not diagnosed, so one
-        measurement never counts twice.
+        ``decode_s``: wall time its decoding took, s (``decode_cpu_s``: the decoding thread's CPU
+        time, s; default ``decode_s``). ``seq_status``: what :meth:`observe` said when the
+        runner's reader saw it; None: observe now. A duplicate (the same seq twice: a repeated
+        transmission) is not diagnosed, so one measurement never counts twice.
         """
         t0 = time.perf_counter()
+        cpu0 = time.thread_time()
         c = self.counters
         c.received += 1
         item = rec.item
@@ -239,6 +242,9 @@ class Pipeline:
             alarm = alarm_step(alarm, p, item.seq, self.alarm_cfg)
         self.nodes[rec.node] = node._replace(filter=state, alarm=alarm, streak=streak)
         t_end = time.perf_counter()
+        # CPU time of this frame's work (decode in its thread + the stages here): unlike the
+        # wall time it leaves out waits for a core or the GIL, what a loaded machine adds
+        cpu_ms = 1e3 * ((decode_s if decode_cpu_s is None else decode_cpu_s) + time.thread_time() - cpu0)
         total_ms = 1e3 * (decode_s + t_end - t0)
         if total_ms > 1e3 * self.budget_s:
             c.over_budget += 1
@@ -247,7 +253,7 @@ class Pipeline:
         c.latencies_ms.append(total_ms)
         return self._record(rec, item, onex, z, shown, result, updated, p, alarm, diagnosed, flags,
                             {"decode": 1e3 * decode_s, "spectrum": 1e3 * (t_spec - t0),
-                             "filter": 1e3 * (t_end - t_spec), "total": total_ms})
+                             "filter": 1e3 * (t_end - t_spec), "total": total_ms, "cpu": cpu_ms})
 
     def _acquire(self, node: NodeState, z: np.ndarray, speed: float) -> tuple[NodeState, tuple]:
         """One frame into the grid posterior; after ``acquire_frames`` frames the filter starts from it."""

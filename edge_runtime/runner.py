@@ -56,7 +56,8 @@ class Runner:
         if queue_size < 1:
             raise ValueError(f"queue_size={queue_size} must be >= 1")
         self.link, self.receiver, self.pipeline, self.sink = link, receiver, pipeline, sink
-        self.queue: queue.Queue[tuple[Received, float, str | None]] = queue.Queue(maxsize=queue_size)
+        # (item, decode wall time s, SeqTracker status, decode CPU time s)
+        self.queue: queue.Queue[tuple[Received, float, str | None, float]] = queue.Queue(maxsize=queue_size)
         self.live, self.realtime = live, realtime
         self.max_frames, self.idle_exit_s, self.wait_for_port = max_frames, idle_exit_s, wait_for_port
         self.live_stream = live_stream if live_stream is not None else sys.stderr
@@ -90,18 +91,18 @@ class Runner:
                 raise PortNotFound(f"{self.link.name}: stopped while waiting for it")
             delay = min(2 * delay, BACKOFF_S[1])
 
-    def _put(self, item: Received, decode_s: float, status: str | None) -> None:
+    def _put(self, entry: tuple[Received, float, str | None, float]) -> None:
         if isinstance(self.link, ReplayLink) and not self.realtime:
             while not self._stop.is_set():
                 try:
-                    self.queue.put((item, decode_s, status), timeout=0.1)
+                    self.queue.put(entry, timeout=0.1)
                     return
                 except queue.Full:
                     continue
             return
         while True:
             try:
-                self.queue.put_nowait((item, decode_s, status))
+                self.queue.put_nowait(entry)
                 return
             except queue.Full:
                 try:
@@ -130,14 +131,16 @@ class Runner:
                 except LinkLost as err:
                     self._reconnect(err)
                     continue
-                t0 = time.perf_counter()
+                t0, cpu0 = time.perf_counter(), time.thread_time()
                 items = self.receiver.feed(data)
-                decode_s = (time.perf_counter() - t0) / max(len(items), 1)
+                n = max(len(items), 1)
+                decode_s = (time.perf_counter() - t0) / n
+                decode_cpu_s = (time.thread_time() - cpu0) / n
                 for item in items:
                     status = self.pipeline.observe(item)
                     if self.realtime:
                         self._pace(item, clock)
-                    self._put(item, decode_s, status)
+                    self._put((item, decode_s, status, decode_cpu_s))
                 if isinstance(self.link, ReplayLink) and self.link.at_eof:
                     return
         except Exception:  # noqa: BLE001 - reported, then the main loop ends the run
@@ -179,7 +182,7 @@ class Runner:
         try:
             while not self._stop.is_set():
                 try:
-                    item, decode_s, status = self.queue.get(timeout=0.05)
+                    item, decode_s, status, decode_cpu_s = self.queue.get(timeout=0.05)
                 except queue.Empty:
                     self.sink.sync_if_due()
                     if self._reader_done.is_set():
@@ -190,7 +193,7 @@ class Runner:
                         break
                     continue
                 last_data = time.monotonic()
-                record = self.pipeline.handle(item, decode_s, seq_status=status)
+                record = self.pipeline.handle(item, decode_s, seq_status=status, decode_cpu_s=decode_cpu_s)
                 if record is not None:
                     self.sink.write(record)
                     if on_record is not None:

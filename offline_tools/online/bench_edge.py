@@ -13,6 +13,11 @@
 3. The floor, measured in this process in the same run: a bare `numpy.fft.rfft` of one block's
    channels plus bare onnxruntime calls of the filter's stencil batch, as many per frame as the
    run's iterated updates made on average (`mean_onnx_calls`).
+
+`p50_ms`/`p99_ms`/`max_ms` are wall time (``latency_ms.total``); `cpu_p50_ms`/`cpu_p99_ms`
+the same frames' CPU time (``latency_ms.cpu``: the decoding thread's and the pipeline's
+thread_time), which leaves out what a loaded machine adds (waiting for a core, or for the GIL
+while the reader thread decodes), and `load_avg` the 1-minute load average before and after.
 """
 
 from __future__ import annotations
@@ -105,6 +110,7 @@ def run_bench_edge(frames: int = 10_000, bundle_dir: str | None = None, seed: in
     env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[2]), env.get("PYTHONPATH", "")])
     cmd = [sys.executable, "-m", "edge_runtime.cli", "--replay", str(replay), "--output", str(out),
            "--log-level", "WARNING"]
+    load_before = os.getloadavg()[0]
     t_spawn = time.time()
     proc = subprocess.Popen(cmd, env=env)
     hwm_kb = 0
@@ -117,6 +123,7 @@ def run_bench_edge(frames: int = 10_000, bundle_dir: str | None = None, seed: in
     est = [r for r in lines if r["type"] == "estimate"]
     summary = lines[-1]
     lat = np.array([r["latency_ms"]["total"] for r in est])
+    cpu = np.array([r["latency_ms"]["cpu"] for r in est])
     calls = float(np.mean([r["onnx_calls"] for r in est]))
     floor = _floor_ms(bundle.path, pool[0], calls)
     wall = est[-1]["wall_time"] - est[0]["wall_time"]
@@ -134,6 +141,10 @@ def run_bench_edge(frames: int = 10_000, bundle_dir: str | None = None, seed: in
         "frames_per_s": (len(est) - 1) / wall if wall > 0 else None,
         "peak_rss_mb": hwm_kb / 1024.0,
         "startup_s": est[0]["wall_time"] - t_spawn,
+        "cpu_p50_ms": float(np.percentile(cpu, 50)),
+        "cpu_p99_ms": float(np.percentile(cpu, 99)),
+        "cpu_p99_over_floor": float(np.percentile(cpu, 99)) / floor,
+        "load_avg": [load_before, os.getloadavg()[0]],
         "mean_onnx_calls": calls,
         "dropped": summary["dropped"],
         "decode_errors": summary["decode_errors"],
