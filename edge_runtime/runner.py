@@ -3,7 +3,8 @@
 Reader thread: ``link.read`` -> receiver -> items into a queue of ``queue_size``; when the
 queue is full the **oldest** item is dropped and counted, so the runtime stays with the sensor
 instead of falling behind it. A replay read as fast as possible (not ``realtime``) is not a
-live sensor: there the reader waits for room instead of dropping. On ``LinkLost`` it closes
+live sensor: it has no reader thread; the main thread reads, decodes and diagnoses it chunk by
+chunk (nothing dropped; two busy threads would only take the GIL from each other). On ``LinkLost`` it closes
 the link, waits with exponential backoff (0.1 s doubling to 5 s), reopens it and counts a
 reconnect; the filters are kept. A replay can be paced to the frames' sensor time (``realtime``).
 
@@ -19,6 +20,7 @@ import queue
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -92,14 +94,6 @@ class Runner:
             delay = min(2 * delay, BACKOFF_S[1])
 
     def _put(self, entry: tuple[Received, float, str | None, float]) -> None:
-        if isinstance(self.link, ReplayLink) and not self.realtime:
-            while not self._stop.is_set():
-                try:
-                    self.queue.put(entry, timeout=0.1)
-                    return
-                except queue.Full:
-                    continue
-            return
         while True:
             try:
                 self.queue.put_nowait(entry)
@@ -122,6 +116,15 @@ class Runner:
         if wait > 0:
             self._stop.wait(wait)
 
+    def _decode(self, data: Any) -> list[tuple[Received, float, str | None, float]]:
+        """Link output -> queue entries: each item, its share of the decode time (wall, CPU), its seq status."""
+        t0, cpu0 = time.perf_counter(), time.thread_time()
+        items = self.receiver.feed(data)
+        n = max(len(items), 1)
+        decode_s = (time.perf_counter() - t0) / n
+        decode_cpu_s = (time.thread_time() - cpu0) / n
+        return [(item, decode_s, self.pipeline.observe(item), decode_cpu_s) for item in items]
+
     def _reader(self) -> None:
         clock: list[float] = []
         try:
@@ -131,16 +134,10 @@ class Runner:
                 except LinkLost as err:
                     self._reconnect(err)
                     continue
-                t0, cpu0 = time.perf_counter(), time.thread_time()
-                items = self.receiver.feed(data)
-                n = max(len(items), 1)
-                decode_s = (time.perf_counter() - t0) / n
-                decode_cpu_s = (time.thread_time() - cpu0) / n
-                for item in items:
-                    status = self.pipeline.observe(item)
+                for entry in self._decode(data):
                     if self.realtime:
-                        self._pace(item, clock)
-                    self._put((item, decode_s, status, decode_cpu_s))
+                        self._pace(entry[0], clock)
+                    self._put(entry)
                 if isinstance(self.link, ReplayLink) and self.link.at_eof:
                     return
         except Exception:  # noqa: BLE001 - reported, then the main loop ends the run
@@ -176,22 +173,40 @@ class Runner:
             summary = {**self.pipeline.summary(), "exit_reason": self.exit_reason}
             self.sink.write(summary)
             return summary
-        reader = threading.Thread(target=self._reader, name="edge-reader", daemon=True)
-        reader.start()
+        # a replay read as fast as possible has no sensor to keep up with: this thread reads and
+        # decodes it in turn with the diagnosis (a reader thread would only compete for the GIL)
+        inline = isinstance(self.link, ReplayLink) and not self.realtime
+        pending: deque[tuple[Received, float, str | None, float]] = deque()
+        reader = None
+        if not inline:
+            reader = threading.Thread(target=self._reader, name="edge-reader", daemon=True)
+            reader.start()
         last_data = time.monotonic()
         try:
             while not self._stop.is_set():
-                try:
-                    item, decode_s, status, decode_cpu_s = self.queue.get(timeout=0.05)
-                except queue.Empty:
-                    self.sink.sync_if_due()
-                    if self._reader_done.is_set():
-                        self.exit_reason = "end_of_replay" if self.exit_reason == "stopped" else self.exit_reason
-                        break
-                    if self.idle_exit_s is not None and time.monotonic() - last_data > self.idle_exit_s:
-                        self.exit_reason = "idle"
-                        break
-                    continue
+                if inline:
+                    if not pending:
+                        if self.link.at_eof:
+                            self.exit_reason = "end_of_replay"
+                            break
+                        try:
+                            pending.extend(self._decode(self.link.read(0.1)))
+                        except LinkLost as err:
+                            self._reconnect(err)
+                        continue
+                    item, decode_s, status, decode_cpu_s = pending.popleft()
+                else:
+                    try:
+                        item, decode_s, status, decode_cpu_s = self.queue.get(timeout=0.05)
+                    except queue.Empty:
+                        self.sink.sync_if_due()
+                        if self._reader_done.is_set():
+                            self.exit_reason = "end_of_replay" if self.exit_reason == "stopped" else self.exit_reason
+                            break
+                        if self.idle_exit_s is not None and time.monotonic() - last_data > self.idle_exit_s:
+                            self.exit_reason = "idle"
+                            break
+                        continue
                 last_data = time.monotonic()
                 record = self.pipeline.handle(item, decode_s, seq_status=status, decode_cpu_s=decode_cpu_s)
                 if record is not None:
@@ -205,7 +220,8 @@ class Runner:
                     break
         finally:
             self._stop.set()
-            reader.join(timeout=2.0)
+            if reader is not None:
+                reader.join(timeout=2.0)
             self.link.close()
         summary = {**self.pipeline.summary(), "exit_reason": self.exit_reason}
         self.sink.write(summary)
