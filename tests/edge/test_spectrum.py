@@ -84,7 +84,7 @@ def test_block_conversion_to_displacement_equals_the_protocol_receivers(quantiti
         lag = np.zeros(c)
     amp_m, lag_d = one_x_to_displacement(np.abs(x), lag, block.quantity, speed)
     want = amp_m * 1e6 * (np.exp(-1j * lag_d) if referenced else 1.0)
-    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * float(np.max(np.abs(want), initial=0.0)))
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * float(np.max(np.abs(want), initial=0.0)) + 1e-300)
 
 
 def test_block_conversion_refuses_a_speed_that_is_not_positive():
