@@ -103,6 +103,8 @@ class Counters:
     skipped: Counter = field(default_factory=Counter)
     decode_errors: Counter = field(default_factory=Counter)
     latencies_ms: list[float] = field(default_factory=list)
+    cpu_ms: list[float] = field(default_factory=list)
+    """Each frame's CPU time, ms (latency_ms.cpu), beside the wall times in ``latencies_ms``."""
 
 
 def latency_percentiles(values: list[float]) -> dict[str, float | None]:
@@ -251,6 +253,7 @@ class Pipeline:
             if "over_budget" not in flags:
                 flags.append("over_budget")
         c.latencies_ms.append(total_ms)
+        c.cpu_ms.append(cpu_ms)
         return self._record(rec, item, onex, z, shown, result, updated, p, alarm, diagnosed, flags,
                             {"decode": 1e3 * decode_s, "spectrum": 1e3 * (t_spec - t0),
                              "filter": 1e3 * (t_end - t_spec), "total": total_ms, "cpu": cpu_ms})
@@ -340,4 +343,5 @@ class Pipeline:
             "filter_errors": c.filter_errors,
             "budget_ms": 1e3 * self.budget_s,
             **latency_percentiles(c.latencies_ms),
+            **{f"cpu_{k}": v for k, v in latency_percentiles(c.cpu_ms).items() if k != "max_ms"},
         }
