@@ -91,6 +91,8 @@ class SurrogateModel:
         self._stencil_template()
         self.outputs = self._output_specs(cfg)
         self.needs_phase = any(o.part != "amplitude" for o in self.outputs)
+        self._channels_needed = 1 + max(o.channel for o in self.outputs)
+        self._ood_floor_um = 5.0 * float(cfg["sensor_noise_um"])
         self._envelope_speeds, self._envelope = self._build_envelope()
 
     @staticmethod
@@ -113,7 +115,8 @@ class SurrogateModel:
 
     @property
     def channels_needed(self) -> int:
-        return 1 + max(o.channel for o in self.outputs)
+        """Channels a frame needs for the bundle's outputs (asked per frame: computed once)."""
+        return self._channels_needed
 
     def measurement(self, onex: OneX) -> np.ndarray:
         """z (m,) um: the bundle's outputs as measured in ``onex``. ValueError if it lacks a channel/phase."""
@@ -199,8 +202,8 @@ class SurrogateModel:
         lo, hi = self.speed_domain
         if not lo <= speed <= hi:
             return ["speed_out_of_domain"]
-        i = int(np.clip(np.searchsorted(self._envelope_speeds, speed), 1, self._envelope_speeds.size - 1))
+        i = min(max(int(np.searchsorted(self._envelope_speeds, speed)), 1), self._envelope_speeds.size - 1)
         bound = np.maximum(self._envelope[i - 1], self._envelope[i])
-        if np.any(np.abs(z) > ENVELOPE_MARGIN * bound + 5.0 * self.bundle.config["sensor_noise_um"]):
+        if np.any(np.abs(z) > ENVELOPE_MARGIN * bound + self._ood_floor_um):
             return ["amplitude_out_of_domain"]
         return []
