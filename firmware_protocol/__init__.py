@@ -21,7 +21,16 @@ from .canbus import (
     train_id,
 )
 from .codec import AnyFrame, decode_frame, encode_frame, frame_crc
-from .device import ChannelInfo, DeviceInfo, HostMessage, RequestDeviceInfo, SetConfig, TimeSync
+from .device import (
+    POLL_MIN_WIRE_BYTES,
+    ChannelInfo,
+    DeviceInfo,
+    HostMessage,
+    Poll,
+    RequestDeviceInfo,
+    SetConfig,
+    TimeSync,
+)
 from .errors import (
     CobsError,
     CrcError,
@@ -97,6 +106,8 @@ __all__ = [
     "ChannelInfo",
     "DeviceInfo",
     "RequestDeviceInfo",
+    "Poll",
+    "POLL_MIN_WIRE_BYTES",
     "SetConfig",
     "TimeSync",
     "HostMessage",

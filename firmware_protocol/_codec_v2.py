@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from .device import ChannelInfo, DeviceInfo, RequestDeviceInfo, SetConfig, TimeSync
+from .device import ChannelInfo, DeviceInfo, Poll, RequestDeviceInfo, SetConfig, TimeSync
 from .errors import MalformedFrame
 from .frames import AccelBlock, Status, Summary1X
 from .spec import (
@@ -30,6 +30,7 @@ from .spec import (
     MAX_CHANNELS,
     MAX_KEYPHASOR_EDGES,
     MAX_NODE_ADDRESS,
+    POLL_BODY,
     SET_CONFIG_BODY,
     STATUS_BODY_V2,
     STATUS_SIZE_V2,
@@ -71,6 +72,7 @@ _CH_COMPENSATED = int(ChannelFlag.DELAY_COMPENSATED)
 _CH_RESERVED = 0xFF & ~(_CH_CLIPPED | _CH_COMPENSATED)
 _HOST_SIZES = {FrameType.REQUEST_DEVICE_INFO: 0, FrameType.SET_CONFIG: SET_CONFIG_BODY.size}
 _HOST_SIZES[FrameType.TIME_SYNC] = TIME_SYNC_BODY.size
+_HOST_SIZES[FrameType.POLL] = POLL_BODY.size
 
 Header = tuple[int, int, int, int, int, int]  # flags, length, seq, timestamp_us, boot_id, node
 
@@ -153,16 +155,22 @@ def _encode_device_info(d: DeviceInfo) -> bytearray:
     return buf
 
 
-def _encode_host(m: RequestDeviceInfo | SetConfig | TimeSync) -> bytearray:
-    ftype = {RequestDeviceInfo: FrameType.REQUEST_DEVICE_INFO, SetConfig: FrameType.SET_CONFIG}.get(
-        type(m), FrameType.TIME_SYNC
-    )
+_HOST_TYPES = {
+    RequestDeviceInfo: FrameType.REQUEST_DEVICE_INFO, SetConfig: FrameType.SET_CONFIG,
+    TimeSync: FrameType.TIME_SYNC, Poll: FrameType.POLL,
+}  # fmt: skip
+
+
+def _encode_host(m: RequestDeviceInfo | SetConfig | TimeSync | Poll) -> bytearray:
+    ftype = _HOST_TYPES[type(m)]
     buf = bytearray(COMMON_HEADER_V2_SIZE + _HOST_SIZES[ftype] + CRC_SIZE)
     _header(buf, ftype, m.flags, m)
     if isinstance(m, SetConfig):
         SET_CONFIG_BODY.pack_into(buf, COMMON_HEADER_V2_SIZE, m.sample_rate_hz, m.samples_per_channel)
     elif isinstance(m, TimeSync):
         TIME_SYNC_BODY.pack_into(buf, COMMON_HEADER_V2_SIZE, m.sync_period_ms, 0)
+    elif isinstance(m, Poll):
+        POLL_BODY.pack_into(buf, COMMON_HEADER_V2_SIZE, m.max_wire_bytes, m.max_frames, 0)
     return buf
 
 
@@ -176,7 +184,7 @@ def encode_v2(frame: Any) -> bytearray:
         return _encode_status(frame)
     if isinstance(frame, DeviceInfo):
         return _encode_device_info(frame)
-    if isinstance(frame, RequestDeviceInfo | SetConfig | TimeSync):
+    if isinstance(frame, RequestDeviceInfo | SetConfig | TimeSync | Poll):
         return _encode_host(frame)
     raise ValueError(f"not a frame: {type(frame).__name__}")
 
@@ -323,6 +331,14 @@ def _decode_host(ftype: FrameType, data: bytes, h: Header) -> Any:
     if ftype == FrameType.SET_CONFIG:
         rate, n = SET_CONFIG_BODY.unpack_from(data, COMMON_HEADER_V2_SIZE)
         return SetConfig(seq, ts, rate, n, flags, **kw)
+    if ftype == FrameType.POLL:
+        wire, frames, reserved = POLL_BODY.unpack_from(data, COMMON_HEADER_V2_SIZE)
+        if reserved:
+            raise _bad("reserved field is not 0", length)
+        try:
+            return Poll(seq, ts, wire, frames, flags, **kw)
+        except ValueError as err:  # broadcast address or a budget without room for the status
+            raise _bad(f"POLL: {err}", length) from None
     period, reserved = TIME_SYNC_BODY.unpack_from(data, COMMON_HEADER_V2_SIZE)
     if reserved:
         raise _bad("reserved field is not 0", length)

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from .codec import AnyFrame, encode_frame
-from .device import ChannelInfo, DeviceInfo, RequestDeviceInfo, SetConfig, TimeSync
+from .device import ChannelInfo, DeviceInfo, Poll, RequestDeviceInfo, SetConfig, TimeSync
 from .frames import AccelBlock, Status, Summary1X
 from .spec import DEFAULT_SAMPLE_RATE_HZ, DEFAULT_SAMPLES_PER_CHANNEL, Axis, Flag, Health, Quantity, SensorType
 
@@ -108,6 +108,7 @@ def _pool_frames(rng: np.random.Generator, version: int) -> list[AnyFrame]:
             )
             out.append(DeviceInfo(i, 10**6 * i, f"NODE-{i}", (2, 0, i), chans, 5120.0, 4096, 60, boot_id=i + 1, node=i))
         out += [RequestDeviceInfo(1, 2), SetConfig(3, 4, 10240.0, 8192, node=5), TimeSync(5, 6, 1000, node=7)]
+        out += [Poll(6, 7, 18_700, 4, node=3), Poll(7, 8, 51, 0, node=254)]
     return out
 
 

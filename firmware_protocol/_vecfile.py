@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from .codec import AnyFrame
-from .device import ChannelInfo, DeviceInfo, RequestDeviceInfo, SetConfig, TimeSync
+from .device import ChannelInfo, DeviceInfo, Poll, RequestDeviceInfo, SetConfig, TimeSync
 from .errors import ErrorKind
 from .frames import AccelBlock, Status, Summary1X
 from .spec import Health
@@ -28,6 +28,7 @@ TYPES = {
     RequestDeviceInfo: "request_device_info",
     SetConfig: "set_config",
     TimeSync: "time_sync",
+    Poll: "poll",
 }
 
 
@@ -108,6 +109,8 @@ def _frame_lines(item: Any) -> list[str]:
         lines += [f"sample_rate_hz {_f(item.sample_rate_hz)}", f"samples_per_channel {item.samples_per_channel}"]
     elif isinstance(item, TimeSync):
         lines.append(f"sync_period_ms {item.sync_period_ms}")
+    elif isinstance(item, Poll):
+        lines += [f"max_wire_bytes {item.max_wire_bytes}", f"max_frames {item.max_frames}"]
     return lines
 
 
@@ -251,6 +254,11 @@ def parse_vec(text: str) -> tuple[str, AnyFrame | None, int | None, ErrorKind | 
         frame = TimeSync(
             i("seq"), i("timestamp_us"), i("sync_period_ms"), i("flags"), boot_id=i("boot_id"), node=i("node")
         )
+    elif kind == "poll":
+        frame = Poll(
+            i("seq"), i("timestamp_us"), i("max_wire_bytes"), i("max_frames"), i("flags"), boot_id=i("boot_id"),
+            node=i("node"),
+        )  # fmt: skip
     else:
         raise ValueError(f"unknown vector type {kind!r}")
     return name, frame, node, None

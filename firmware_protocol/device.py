@@ -26,7 +26,10 @@ from .spec import (
     SensorType,
 )
 
-__all__ = ["ChannelInfo", "DeviceInfo", "RequestDeviceInfo", "SetConfig", "TimeSync", "HostMessage"]
+__all__ = [
+    "ChannelInfo", "DeviceInfo", "RequestDeviceInfo", "SetConfig", "TimeSync", "Poll", "POLL_MIN_WIRE_BYTES",
+    "HostMessage",
+]  # fmt: skip
 
 _MAX_SAMPLES_PER_CHANNEL = 65536  # what set-config may ask for; a frame must still fit MAX_FRAME_BYTES
 
@@ -214,4 +217,43 @@ class TimeSync(FrameEq):
             raise ValueError("sync_period_ms must be >= 1")
 
 
-HostMessage = RequestDeviceInfo | SetConfig | TimeSync
+#: Least ``Poll.max_wire_bytes``: room for the closing status (48-byte frame, COBS + 2 delimiters).
+POLL_MIN_WIRE_BYTES = 51
+
+
+@dataclass(frozen=True, eq=False)
+class Poll(FrameEq):
+    """Host -> node: your turn to talk on a half-duplex line (frame type 0x84, revision 2.1).
+
+    The polled node sends its oldest pending frames, whole, while the next one fits both
+    budgets, then a Status that closes the turn, and falls silent (PROTOCOL.md 5.1.1).  A poll
+    is always for one node: 255 (every node) would make them all talk at once."""
+
+    seq: int
+    timestamp_us: int
+    max_wire_bytes: int
+    """u32 most bytes the reply may put on the line (COBS and delimiters counted), the closing
+    status included: at least POLL_MIN_WIRE_BYTES."""
+    max_frames: int = 0xFFFF
+    """u16 most frames before the closing status (0: only the status, a presence check)."""
+    flags: int = 0
+    _: KW_ONLY
+    node: int = 0
+    """Polled node 0..254."""
+    boot_id: int = 0
+    version: int = 2
+
+    def __post_init__(self) -> None:
+        if self.version != 2:
+            raise ValueError("host messages exist from version 2")
+        _header(self, host=True)
+        if self.node == BROADCAST_NODE:
+            raise ValueError("a poll addresses one node 0..254, not 255 (every node would talk at once)")
+        w = uint("max_wire_bytes", self.max_wire_bytes, U32)
+        if w < POLL_MIN_WIRE_BYTES:
+            raise ValueError(f"max_wire_bytes {w} leaves no room for the closing status ({POLL_MIN_WIRE_BYTES} bytes)")
+        object.__setattr__(self, "max_wire_bytes", w)
+        object.__setattr__(self, "max_frames", uint("max_frames", self.max_frames, U16))
+
+
+HostMessage = RequestDeviceInfo | SetConfig | TimeSync | Poll

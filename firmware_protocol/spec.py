@@ -60,6 +60,7 @@ __all__ = [
     "DEVICE_INFO_CHANNEL_SIZE",
     "SET_CONFIG_BODY",
     "TIME_SYNC_BODY",
+    "POLL_BODY",
     "SAMPLE_RATE_RANGE_HZ",
     "MAX_SPEED_RAD_S",
     "SCALE_RANGE",
@@ -97,10 +98,11 @@ class FrameType(enum.IntEnum):
     REQUEST_DEVICE_INFO = 0x81  # host -> node, version 2
     SET_CONFIG = 0x82  # host -> node, version 2
     TIME_SYNC = 0x83  # host -> node, version 2
+    POLL = 0x84  # host -> node, version 2 revision 2.1 (half-duplex RS-485 medium access)
 
 
 #: Frame types a host sends to a node.
-HOST_FRAME_TYPES = frozenset({FrameType.REQUEST_DEVICE_INFO, FrameType.SET_CONFIG, FrameType.TIME_SYNC})
+HOST_FRAME_TYPES = frozenset({FrameType.REQUEST_DEVICE_INFO, FrameType.SET_CONFIG, FrameType.TIME_SYNC, FrameType.POLL})
 
 
 class Flag(enum.IntFlag):
@@ -250,6 +252,9 @@ DEVICE_INFO_CHANNEL_SIZE = DEVICE_INFO_CHANNEL.size  # 44
 SET_CONFIG_BODY = struct.Struct("<fI")
 #: time-sync (host -> node): sync_period_ms u32, reserved u32 (the host time is the header's timestamp_us)
 TIME_SYNC_BODY = struct.Struct("<II")
+#: poll (host -> node, revision 2.1): max_wire_bytes u32 (the whole reply on the line, closing status
+#: included), max_frames u16 (frames before the closing status), reserved u16
+POLL_BODY = struct.Struct("<IHH")
 
 # ---- plausible ranges (PROTOCOL.md 1.1): finite values outside them are refused ---------------
 SAMPLE_RATE_RANGE_HZ = (1.0, 1_000_000.0)

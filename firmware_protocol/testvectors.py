@@ -30,7 +30,7 @@ import numpy as np
 from ._vecfile import format_vec, parse_vec
 from .canbus import CanMessage, frame_to_can
 from .codec import AnyFrame, encode_frame
-from .device import ChannelInfo, DeviceInfo, RequestDeviceInfo, SetConfig, TimeSync
+from .device import ChannelInfo, DeviceInfo, Poll, RequestDeviceInfo, SetConfig, TimeSync
 from .errors import ErrorKind
 from .frames import AccelBlock, Status, Summary1X
 from .framing import frame_to_wire
@@ -47,7 +47,6 @@ __all__ = [
 ]
 
 VECTOR_DIR = Path(__file__).with_name("vectors")
-
 
 
 @dataclass(frozen=True, eq=False)
@@ -203,6 +202,10 @@ def _v2_vectors() -> list[tuple[str, AnyFrame | bytes, int | None, ErrorKind | N
     req = RequestDeviceInfo(5, 123, boot_id=0xC0FFEE, node=BROADCAST_NODE)
     cfg = SetConfig(6, 124, 10240.0, 8192, boot_id=0xC0FFEE, node=3)
     sync = TimeSync(7, 1_700_000_000_000_000, 1000, boot_id=0xC0FFEE)
+    poll = Poll(8, 125, 18_700, 4, boot_id=0xC0FFEE, node=3)  # one default block + the closing status
+    poll_min = Poll(0xFFFF_FFFF, 2**64 - 1, 51, 0, boot_id=0xC0FFEE, node=254)  # presence check
+    poll_bcast = bytearray(encode_frame(poll))
+    poll_bcast[24] = 255  # a poll for every node: refused
 
     ok = encode_frame(st_ok)
     bad_crc = bytearray(ok)
@@ -235,6 +238,9 @@ def _v2_vectors() -> list[tuple[str, AnyFrame | bytes, int | None, ErrorKind | N
         ("v2_request_device_info", req, None, None),
         ("v2_set_config", cfg, None, None),
         ("v2_time_sync", sync, None, None),
+        ("v2_poll", poll, None, None),
+        ("v2_poll_presence", poll_min, None, None),
+        ("v2_poll_broadcast", _recrc(poll_bcast), None, ErrorKind.MALFORMED),
         ("v2_bad_crc", bytes(bad_crc), None, ErrorKind.BAD_CRC),
         ("v2_truncated", encode_frame(wrap)[:-10], None, ErrorKind.TRUNCATED),
         ("v2_unknown_version", _recrc(v9), None, ErrorKind.UNKNOWN_VERSION),

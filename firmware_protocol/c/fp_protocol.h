@@ -57,6 +57,9 @@ extern "C" {
 #define FP_TYPE_REQUEST_DEVICE_INFO 0x81u /* host -> node */
 #define FP_TYPE_SET_CONFIG 0x82u          /* host -> node */
 #define FP_TYPE_TIME_SYNC 0x83u           /* host -> node */
+#define FP_TYPE_POLL 0x84u                /* host -> node, revision 2.1: your turn on a half-duplex line */
+/* Least POLL budget: the closing status (48-byte frame) as COBS between two delimiters. */
+#define FP_POLL_MIN_WIRE_BYTES 51u
 
 #define FP_FLAG_SPEED_VALID 0x0001u      /* speed field holds a measurement, rad/s */
 #define FP_FLAG_KEYPHASOR 0x0002u        /* keyphasor fitted: edges (block) / phase (summary) valid */
@@ -287,7 +290,7 @@ typedef struct {
 
 /* A host -> node message as decoded by fp_decode_host. */
 typedef struct {
-    uint8_t type; /* FP_TYPE_REQUEST_DEVICE_INFO, FP_TYPE_SET_CONFIG or FP_TYPE_TIME_SYNC */
+    uint8_t type; /* FP_TYPE_REQUEST_DEVICE_INFO, FP_TYPE_SET_CONFIG, FP_TYPE_TIME_SYNC or FP_TYPE_POLL */
     uint16_t flags;
     uint32_t seq;
     uint64_t timestamp_us; /* host clock, us (TIME_SYNC: the instant of the leading delimiter) */
@@ -296,7 +299,15 @@ typedef struct {
     float sample_rate_hz;         /* SET_CONFIG */
     uint32_t samples_per_channel; /* SET_CONFIG */
     uint32_t sync_period_ms;      /* TIME_SYNC */
+    uint32_t max_wire_bytes;      /* POLL: the whole reply on the line, closing status included (>= 51) */
+    uint16_t max_frames;          /* POLL: frames before the closing status (0: only the status) */
 } fp_host_msg_t;
+
+/* One polled turn on a half-duplex line (PROTOCOL.md 5.1.1): what the node may still send. */
+typedef struct {
+    uint32_t wire_left;   /* bytes, the closing status's FP_POLL_MIN_WIRE_BYTES already set aside */
+    uint16_t frames_left; /* frames before the closing status */
+} fp_poll_turn_t;
 
 /* One classic-CAN message. */
 typedef struct {
@@ -737,8 +748,8 @@ static inline int fp_decode_host(const uint8_t *frame, size_t n, fp_host_msg_t *
     memset(m, 0, sizeof *m);
     m->type = frame[1];
     want = m->type == FP_TYPE_REQUEST_DEVICE_INFO ? 32u
-           : (m->type == FP_TYPE_SET_CONFIG || m->type == FP_TYPE_TIME_SYNC) ? 40u
-                                                                              : 0u;
+           : (m->type == FP_TYPE_SET_CONFIG || m->type == FP_TYPE_TIME_SYNC || m->type == FP_TYPE_POLL) ? 40u
+                                                                                                       : 0u;
     if (want == 0u || n != want) return 0;
     m->flags = fp_get_u16(frame + 2);
     m->seq = fp_get_u32(frame + 8);
@@ -753,7 +764,29 @@ static inline int fp_decode_host(const uint8_t *frame, size_t n, fp_host_msg_t *
     } else if (m->type == FP_TYPE_TIME_SYNC) {
         m->sync_period_ms = fp_get_u32(frame + 28);
         if (m->sync_period_ms < 1u || fp_get_u32(frame + 32) != 0u) return 0;
+    } else if (m->type == FP_TYPE_POLL) {
+        m->max_wire_bytes = fp_get_u32(frame + 28);
+        m->max_frames = fp_get_u16(frame + 32);
+        /* one node per poll (255 would make every node talk at once), room for the status */
+        if (m->node == FP_BROADCAST_NODE || m->max_wire_bytes < FP_POLL_MIN_WIRE_BYTES || fp_get_u16(frame + 34) != 0u)
+            return 0;
     }
+    return 1;
+}
+
+/* Start the turn a decoded POLL for this node grants. */
+static inline void fp_poll_turn_begin(fp_poll_turn_t *t, const fp_host_msg_t *poll) {
+    t->wire_left = poll->max_wire_bytes - FP_POLL_MIN_WIRE_BYTES; /* decode checked >= */
+    t->frames_left = poll->max_frames;
+}
+
+/* May the node send a frame of `wire_bytes` (delimiters included, as fp_wire_encode returns)
+ * in this turn?  Returns 1 and books it, or 0: the frame stays queued for a later turn and the
+ * node closes the turn with its status.  Frames go oldest first; a node never skips ahead. */
+static inline int fp_poll_turn_take(fp_poll_turn_t *t, size_t wire_bytes) {
+    if (t->frames_left == 0u || wire_bytes > t->wire_left) return 0;
+    t->wire_left -= (uint32_t)wire_bytes;
+    t->frames_left--;
     return 1;
 }
 

@@ -136,7 +136,8 @@ static void print_constants(void) {
 #define C(x) printf("%s %lu\n", #x, (unsigned long)(x))
 #define D(x) printf("%s %.17g\n", #x, (double)(x))
     C(FP_PROTOCOL_VERSION); C(FP_TYPE_ACCEL_BLOCK); C(FP_TYPE_SUMMARY_1X); C(FP_TYPE_STATUS);
-    C(FP_TYPE_DEVICE_INFO); C(FP_TYPE_REQUEST_DEVICE_INFO); C(FP_TYPE_SET_CONFIG); C(FP_TYPE_TIME_SYNC);
+    C(FP_TYPE_DEVICE_INFO); C(FP_TYPE_REQUEST_DEVICE_INFO); C(FP_TYPE_SET_CONFIG); C(FP_TYPE_TIME_SYNC); C(FP_TYPE_POLL);
+    C(FP_POLL_MIN_WIRE_BYTES);
     C(FP_FLAG_SPEED_VALID); C(FP_FLAG_KEYPHASOR); C(FP_FLAG_CLIPPED); C(FP_FLAG_TIME_SYNCED);
     C(FP_FLAG_PHASE_LEAD); C(FP_FLAG_KP_FALLING_EDGE); C(FP_FLAG_REVERSE_ROTATION);
     C(FP_HEALTH_OK); C(FP_HEALTH_DEGRADED); C(FP_HEALTH_FAULT);
@@ -351,7 +352,7 @@ int main(int argc, char **argv) {
             is_status = strcmp(type, "status") == 0;
             is_info = strcmp(type, "device_info") == 0;
             is_host = strcmp(type, "request_device_info") == 0 || strcmp(type, "set_config") == 0 ||
-                      strcmp(type, "time_sync") == 0;
+                      strcmp(type, "time_sync") == 0 || strcmp(type, "poll") == 0;
             if (!is_accel && !is_summary && !is_status && !is_info && !is_host) {
                 printf("SKIP %s (%s)\n", argv[2], type);
                 fclose(f);
@@ -457,6 +458,10 @@ int main(int argc, char **argv) {
             info.info_period_s = (uint16_t)tok_u(f);
         } else if (strcmp(tok, "sync_period_ms") == 0) {
             host.sync_period_ms = (uint32_t)tok_u(f);
+        } else if (strcmp(tok, "max_wire_bytes") == 0) {
+            host.max_wire_bytes = (uint32_t)tok_u(f);
+        } else if (strcmp(tok, "max_frames") == 0) {
+            host.max_frames = (uint16_t)tok_u(f);
         } else if (strcmp(tok, "channel_info") == 0) {
             long n = tok_count(f, FP_MAX_CHANNELS);
             for (i = 0; i < (size_t)n; i++) {
@@ -483,19 +488,34 @@ int main(int argc, char **argv) {
     if (is_host) { /* the node's side: decode the host message and print what it holds */
         uint8_t want_type = strcmp(type, "set_config") == 0  ? (uint8_t)FP_TYPE_SET_CONFIG
                             : strcmp(type, "time_sync") == 0 ? (uint8_t)FP_TYPE_TIME_SYNC
+                            : strcmp(type, "poll") == 0      ? (uint8_t)FP_TYPE_POLL
                                                              : (uint8_t)FP_TYPE_REQUEST_DEVICE_INFO;
         fp_host_msg_t got;
         int ok = found && fp_decode_host(g_expect, i, &got);
-        printf("HOST %u %lu %llu %lu %u %u %.9g %lu %lu\n", (unsigned)got.type, (unsigned long)got.seq,
+        printf("HOST %u %lu %llu %lu %u %u %.9g %lu %lu %lu %u\n", (unsigned)got.type, (unsigned long)got.seq,
                (unsigned long long)got.timestamp_us, (unsigned long)got.boot_id, (unsigned)got.node,
                (unsigned)got.flags, (double)got.sample_rate_hz, (unsigned long)got.samples_per_channel,
-               (unsigned long)got.sync_period_ms);
+               (unsigned long)got.sync_period_ms, (unsigned long)got.max_wire_bytes, (unsigned)got.max_frames);
         check("host_decode", ok && got.type == want_type && got.seq == host.seq &&
                                  got.timestamp_us == host.timestamp_us && got.boot_id == host.boot_id &&
                                  got.node == host.node && got.flags == host.flags &&
                                  got.sample_rate_hz == host.sample_rate_hz &&
                                  got.samples_per_channel == host.samples_per_channel &&
-                                 got.sync_period_ms == host.sync_period_ms);
+                                 got.sync_period_ms == host.sync_period_ms &&
+                                 got.max_wire_bytes == host.max_wire_bytes && got.max_frames == host.max_frames);
+        if (ok && got.type == FP_TYPE_POLL) { /* the turn books whole frames until a budget runs out */
+            fp_poll_turn_t turn;
+            uint32_t sent = 0u, wire = 0u;
+            fp_poll_turn_begin(&turn, &got);
+            while (sent < 70000u && fp_poll_turn_take(&turn, 18575u)) { /* default block, worst-case wire */
+                sent++;
+                wire += 18575u;
+            }
+            printf("TURN %lu\n", (unsigned long)sent);
+            check("poll_turn_budget", sent <= got.max_frames && wire + FP_POLL_MIN_WIRE_BYTES <= got.max_wire_bytes &&
+                                          (sent == got.max_frames ||
+                                           wire + 18575u + FP_POLL_MIN_WIRE_BYTES > got.max_wire_bytes));
+        }
         g_expect[i / 2u] ^= 0x01u; /* any damaged byte: refused */
         check("host_decode_refuses_damage", !fp_decode_host(g_expect, i, &got));
         g_expect[i / 2u] ^= 0x01u;

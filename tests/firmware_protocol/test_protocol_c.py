@@ -22,7 +22,9 @@ import firmware_protocol.canbus as canbus
 import firmware_protocol.spec as spec
 import firmware_protocol.timesync as timesync
 from firmware_protocol import (
+    POLL_MIN_WIRE_BYTES,
     ClassicCanAssembler,
+    Poll,
     RequestDeviceInfo,
     SetConfig,
     Status,
@@ -32,12 +34,17 @@ from firmware_protocol import (
     decode_frame,
     encode_frame,
 )
+from firmware_protocol.polling import PollTurn
+from firmware_protocol.spec import accel_block_size, wire_size_max
 from firmware_protocol.testvectors import VECTOR_DIR, load_vectors
 
 HERE = Path(__file__).parent
 HEADER_DIR = VECTOR_DIR.parent / "c"
 VECTORS = load_vectors()
-HOST_TYPES = (RequestDeviceInfo, SetConfig, TimeSync)
+#: the default block with its most keyphasor edges on the serial line, worst case (PROTOCOL.md 5.1)
+DEFAULT_BLOCK_WIRE = wire_size_max(accel_block_size(spec.DEFAULT_CHANNELS, spec.DEFAULT_SAMPLES_PER_CHANNEL, 510))
+assert DEFAULT_BLOCK_WIRE == 18575  # the figure fp_vector_check.c books
+HOST_TYPES = (RequestDeviceInfo, SetConfig, TimeSync, Poll)
 BUILDS = {
     "asan-O1": ["-O1", "-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all"],
     "O0": ["-O0"],
@@ -133,6 +140,7 @@ def test_c_constants_match_the_python_spec(harness: Path) -> None:
         "FP_SYNC_AGREE_COUNT": timesync.AGREE_COUNT,
         "FP_SYNC_LOSS_PERIODS": timesync.LOSS_PERIODS,
         "FP_SYNC_SLEW_DIV": timesync.SLEW_DIV,
+        "FP_POLL_MIN_WIRE_BYTES": POLL_MIN_WIRE_BYTES,
     }
     want |= {f"FP_TYPE_{t.name}": t.value for t in spec.FrameType}
     want |= {f"FP_FLAG_{f.name}": f.value for f in spec.Flag}
@@ -223,10 +231,14 @@ def test_c_matches_vector(harness: Path, vec) -> None:
         f = vec.frame
         host = next(line for line in lines if line.startswith("HOST ")).split()[1:]
         rate = getattr(f, "sample_rate_hz", 0.0)
-        ftype = {RequestDeviceInfo: 0x81, SetConfig: 0x82, TimeSync: 0x83}[type(f)]
+        ftype = {RequestDeviceInfo: 0x81, SetConfig: 0x82, TimeSync: 0x83, Poll: 0x84}[type(f)]
         assert host[:6] == [str(v) for v in (ftype, f.seq, f.timestamp_us, f.boot_id, f.node, f.flags)]
         assert float(host[6]) == pytest.approx(rate, rel=1e-8)
         assert int(host[7]) == getattr(f, "samples_per_channel", 0) and int(host[8]) == getattr(f, "sync_period_ms", 0)
+        assert int(host[9]) == getattr(f, "max_wire_bytes", 0) and int(host[10]) == getattr(f, "max_frames", 0)
+        if isinstance(f, Poll):  # C books as many default blocks as the Python turn accountant
+            turn = next(line for line in lines if line.startswith("TURN ")).split()[1]
+            assert int(turn) == PollTurn(f).blocks_that_fit(DEFAULT_BLOCK_WIRE)
         return
     out = {line.split(" ", 1)[0]: line.split(" ", 1)[1] for line in lines if line.startswith(("FRAME ", "WIRE "))}
     c_frame, c_wire = bytes.fromhex(out["FRAME"]), bytes.fromhex(out["WIRE"])

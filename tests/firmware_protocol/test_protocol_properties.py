@@ -21,6 +21,7 @@ from firmware_protocol import (
     Health,
     HostMessage,
     NodeFrame,
+    Poll,
     Quantity,
     RequestDeviceInfo,
     SensorType,
@@ -183,6 +184,7 @@ host_messages = st.one_of(
     st.builds(RequestDeviceInfo, u32, u64, u16, **host),
     st.builds(SetConfig, u32, u64, rates, st.integers(1, 65536), u16, **host),
     st.builds(TimeSync, u32, u64, st.integers(1, 2**32 - 1), u16, **host),
+    st.builds(Poll, u32, u64, st.integers(51, 2**32 - 1), u16, u16, boot_id=u32, node=st.integers(0, 254)),
 )
 
 

@@ -32,7 +32,9 @@ def test_vector_set_is_complete() -> None:
     kinds = {(type(v.frame).__name__, v.frame.version) for v in GOOD}
     assert kinds == {(k, 1) for k in ("AccelBlock", "Summary1X", "Status")} | {
         (k, 2)
-        for k in ("AccelBlock", "Summary1X", "Status", "DeviceInfo", "RequestDeviceInfo", "SetConfig", "TimeSync")
+        for k in (
+            "AccelBlock", "Summary1X", "Status", "DeviceInfo", "RequestDeviceInfo", "SetConfig", "TimeSync", "Poll",
+        )  # fmt: skip
     }
     assert {v.expect_error for v in BAD} >= {
         ErrorKind.BAD_CRC,
