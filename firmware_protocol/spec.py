@@ -116,6 +116,8 @@ class Flag(enum.IntFlag):
     PHASE_LEAD = 0x0010  # phase counts the lead of the 1X peak before the edge (clear: the lag after it)
     KP_FALLING_EDGE = 0x0020  # keyphasor times are falling edges (clear: rising edges)
     REVERSE_ROTATION = 0x0040  # the rotor turns against the machine's reference direction
+    # revision 2.1: the node is in polled mode (half-duplex line, PROTOCOL.md 5.1.1); it talks only when polled
+    POLLED = 0x0080
 
 
 #: Bits that the codec sets from the frame's content (speed present, keyphasor present).

@@ -68,6 +68,7 @@ extern "C" {
 #define FP_FLAG_PHASE_LEAD 0x0010u       /* v2: phases are leads, not lags */
 #define FP_FLAG_KP_FALLING_EDGE 0x0020u  /* v2: keyphasor times are falling edges */
 #define FP_FLAG_REVERSE_ROTATION 0x0040u /* v2: rotor turns against the reference direction */
+#define FP_FLAG_POLLED 0x0080u           /* rev. 2.1: polled mode, talks only when polled (PROTOCOL.md 5.1.1) */
 
 #define FP_HEALTH_OK 0u
 #define FP_HEALTH_DEGRADED 1u

@@ -12,6 +12,7 @@ import pytest
 from firmware_protocol import (
     POLL_MIN_WIRE_BYTES,
     AccelBlock,
+    Flag,
     Health,
     MalformedFrame,
     Poll,
@@ -99,9 +100,9 @@ def test_polled_line_load_default_block() -> None:
 # ---- node queue ------------------------------------------------------------------------------
 
 
-def _block(node: int, seq: int, rng: np.random.Generator, n: int = 48) -> AccelBlock:
+def _block(node: int, seq: int, rng: np.random.Generator, n: int = 48, flags: int = Flag.POLLED) -> AccelBlock:
     samples = rng.integers(-3000, 3000, size=(n, 2), dtype=np.int16)
-    return AccelBlock(seq, seq * 9375, 5120.0, [0.01, 0.02], samples, node=node, boot_id=0x1000 + node)
+    return AccelBlock(seq, seq * 9375, 5120.0, [0.01, 0.02], samples, flags=flags, node=node, boot_id=0x1000 + node)
 
 
 def test_queue_drops_the_oldest_when_full_and_counts_it() -> None:
@@ -142,7 +143,7 @@ class _Node:
 
     def produce(self, t: int) -> None:
         if t % self.period == self.address:  # staggered block clocks
-            blk = _block(self.address, len(self.made), self.rng)
+            blk = _block(self.address, len(self.made), self.rng, flags=Flag.POLLED if self.polled else 0)
             self.made.append(blk)
             if self.polled:
                 self.queue.push(blk)
@@ -161,7 +162,7 @@ class _Node:
                 status = Status(
                     self.status_seq, t, Health.DEGRADED if self.queue.lost_frames else Health.OK,
                     StatusError.TX_OVERFLOW if self.queue.lost_frames else 0, self.queue.lost_samples,
-                    node=self.address, boot_id=0x1000 + self.address,
+                    flags=Flag.POLLED, node=self.address, boot_id=0x1000 + self.address,
                 )  # fmt: skip
                 self.status_seq += 1
                 self.tx = b"".join(self.queue.take_turn(item)) + encode_wire(status)
@@ -234,6 +235,7 @@ def test_three_polled_nodes_share_one_line_without_collision() -> None:
         assert len(n.made) == 20 and len(n.queue) == 0 and n.queue.lost_frames == 0
         assert host.got[n.address] == n.made  # every block, in order, bit-exact
         assert host.statuses[n.address].error_bits == 0 and host.timeouts[n.address] == 0
+        assert all(b.flags & Flag.POLLED for b in host.got[n.address])  # the node says it is polled
     assert sum(host.rx.stats.errors.values()) == 0 and host.rx.stats.frames > 3 * 20
 
 
