@@ -3,7 +3,8 @@ device info and the host -> node messages.
 
 The specification is ``PROTOCOL.md`` beside this file; ``c/fp_protocol.h`` is the C99
 encoder for sensor firmware; ``vectors/`` holds the test vectors both sides reproduce.
-``receiver`` turns the numbers into the canonical phase and displacement.  This package
+``receiver`` turns the numbers into the canonical phase and displacement; ``polling`` is the
+polled medium access of a half-duplex RS-485 line (PROTOCOL.md 5.1.1).  This package
 imports only numpy and cobs; ``firmware_protocol.isotp_link`` (can-isotp) and
 ``firmware_protocol.fuzz`` are imported on demand.
 """

@@ -505,6 +505,7 @@ int main(int argc, char **argv) {
                                  got.max_wire_bytes == host.max_wire_bytes && got.max_frames == host.max_frames);
         if (ok && got.type == FP_TYPE_POLL) { /* the turn books whole frames until a budget runs out */
             fp_poll_turn_t turn;
+            fp_host_msg_t turn_msg;
             uint32_t sent = 0u, wire = 0u;
             fp_poll_turn_begin(&turn, &got);
             while (sent < 70000u && fp_poll_turn_take(&turn, 18575u)) { /* default block, worst-case wire */
@@ -512,6 +513,22 @@ int main(int argc, char **argv) {
                 wire += 18575u;
             }
             printf("TURN %lu\n", (unsigned long)sent);
+            { /* a POLL for every node (255) or without room for the status is refused, CRC or not */
+                uint8_t bad[40];
+                memcpy(bad, g_expect, sizeof bad);
+                bad[24] = 255u;
+                fp_put_u32(bad + 36, fp_crc32(bad, 36));
+                check("poll_refuses_broadcast", !fp_decode_host(bad, sizeof bad, &turn_msg));
+                memcpy(bad, g_expect, sizeof bad);
+                fp_put_u32(bad + 28, FP_POLL_MIN_WIRE_BYTES - 1u);
+                fp_put_u32(bad + 36, fp_crc32(bad, 36));
+                check("poll_refuses_small_budget", !fp_decode_host(bad, sizeof bad, &turn_msg));
+                memcpy(bad, g_expect, sizeof bad);
+                fp_put_u32(bad + 28, FP_POLL_MIN_WIRE_BYTES);
+                fp_put_u32(bad + 36, fp_crc32(bad, 36));
+                check("poll_takes_least_budget", fp_decode_host(bad, sizeof bad, &turn_msg) &&
+                                                     turn_msg.max_wire_bytes == FP_POLL_MIN_WIRE_BYTES);
+            }
             check("poll_turn_budget", sent <= got.max_frames && wire + FP_POLL_MIN_WIRE_BYTES <= got.max_wire_bytes &&
                                           (sent == got.max_frames ||
                                            wire + 18575u + FP_POLL_MIN_WIRE_BYTES > got.max_wire_bytes));

@@ -255,7 +255,7 @@ def test_c_matches_vector(harness: Path, vec) -> None:
         assert not can_lines
 
 
-def test_c_matches_python_on_the_70_fuzz_pool_frames(harness: Path, tmp_path: Path) -> None:
+def test_c_matches_python_on_the_fuzz_pool_frames(harness: Path, tmp_path: Path) -> None:
     """Beyond the fixed vectors: random frames of both versions and every type (random per-channel
     quantities, delays, flags, faults, text fields) written as vectors, encoded by C, compared."""
     from firmware_protocol.fuzz import build_pool
@@ -270,6 +270,7 @@ def test_c_matches_python_on_the_70_fuzz_pool_frames(harness: Path, tmp_path: Pa
         vecs.append((f"pool_{i:02d}", f, can_node, None))
     write_vectors(tmp_path, vecs)
     assert sum(v[2] is not None for v in vecs) >= 10  # classic CAN is exercised too
+    assert len(vecs) == 72 and sum(isinstance(v[1], Poll) for v in vecs) == 2  # the node decodes POLLs too
     for name, _, _, _ in vecs:
         proc = _run(harness, str(tmp_path), name)
         checks = [line for line in proc.stdout.splitlines() if line.startswith("CHECK ")]
