@@ -201,7 +201,8 @@ class AccelBlock(_Channels, FrameEq):
         set_(self, "samples", samples)
         scale = readonly(self.scale, np.float32, "scale", 1)
         lo, hi = SCALE_RANGE
-        s64 = scale.astype(np.float64)  # compared in double with the decimal bounds, as in C (PROTOCOL.md 1.1)
+        with np.errstate(invalid="ignore"):  # a signalling NaN from the wire warns when widened; refused below
+            s64 = scale.astype(np.float64)  # compared in double with the decimal bounds, as in C (PROTOCOL.md 1.1)
         if scale.shape != (channels,) or not np.all(np.isfinite(s64)) or np.any(s64 < lo) or np.any(s64 > hi):
             raise ValueError(f"scale must be ({channels},) values in {lo:g}..{hi:g} units per count, got {scale!r}")
         set_(self, "scale", scale)

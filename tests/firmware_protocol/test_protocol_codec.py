@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import struct
+import warnings
 import zlib
 
 import numpy as np
@@ -214,3 +215,11 @@ def test_sizes_and_baud_rate() -> None:
 def test_public_api_is_exported() -> None:
     for name in fp.__all__:
         assert hasattr(fp, name), name
+
+
+def test_a_signalling_nan_scale_is_refused_without_a_warning() -> None:
+    snan = np.array([0x7FA00000], np.uint32).view(np.float32)  # what a mutated frame can carry
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match="scale"):
+            _block(scale=snan, samples=np.zeros((8, 1), np.int16))
