@@ -3,7 +3,8 @@ device info and the host -> node messages.
 
 The specification is ``PROTOCOL.md`` beside this file; ``c/fp_protocol.h`` is the C99
 encoder for sensor firmware; ``vectors/`` holds the test vectors both sides reproduce.
-``receiver`` turns the numbers into the canonical phase and displacement.  This package
+``receiver`` turns the numbers into the canonical phase and displacement; ``polling`` is the
+polled medium access of a half-duplex RS-485 line (PROTOCOL.md 5.1.1).  This package
 imports only numpy and cobs; ``firmware_protocol.isotp_link`` (can-isotp) and
 ``firmware_protocol.fuzz`` are imported on demand.
 """
@@ -21,7 +22,16 @@ from .canbus import (
     train_id,
 )
 from .codec import AnyFrame, decode_frame, encode_frame, frame_crc
-from .device import ChannelInfo, DeviceInfo, HostMessage, RequestDeviceInfo, SetConfig, TimeSync
+from .device import (
+    POLL_MIN_WIRE_BYTES,
+    ChannelInfo,
+    DeviceInfo,
+    HostMessage,
+    Poll,
+    RequestDeviceInfo,
+    SetConfig,
+    TimeSync,
+)
 from .errors import (
     CobsError,
     CrcError,
@@ -97,6 +107,8 @@ __all__ = [
     "ChannelInfo",
     "DeviceInfo",
     "RequestDeviceInfo",
+    "Poll",
+    "POLL_MIN_WIRE_BYTES",
     "SetConfig",
     "TimeSync",
     "HostMessage",
