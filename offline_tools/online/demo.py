@@ -50,7 +50,7 @@ def verdict(estimates: list[dict], truth: dict[int, dict]) -> dict:
         out["delay_s"] = out["alarm_t_s"] - out["crossing_t_s"]
         out["delay_frames"] = n
         out["text"] = (f"alarm raised at {out['alarm_t_s']:.1f} s, {out['delay_s']:.1f} s ({n} frames) after the "
-                       f"imbalance crossed the ISO 21940-11 limit ({threshold * 1e3:.3f} g mm) at "
+                       f"imbalance crossed the ISO 21940-11 limit ({threshold * 1e6:.0f} g mm) at "
                        f"{out['crossing_t_s']:.1f} s; never before it")
     return out
 

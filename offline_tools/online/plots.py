@@ -28,7 +28,7 @@ def tracking_plot(path: str | Path, t: np.ndarray, truth: np.ndarray, mean: np.n
     plt = _plt()
     n = mean.shape[1]
     fig, axes = plt.subplots(n, 1, figsize=(9, 3.2 * n), sharex=True, squeeze=False)
-    labels = [("magnitude", 1e3, "g mm"), ("location", 1.0, "m")]
+    labels = [("magnitude", 1e6, "g mm"), ("location", 1.0, "m")]  # 1 kg m = 1e6 g mm
     for i in range(n):
         ax = axes[i, 0]
         name, k, unit = labels[i] if i < len(labels) else (f"state {i}", 1.0, "")
