@@ -10,19 +10,34 @@ P(magnitude > U_per) with U_per the bundle's ISO 21940-11 permissible unbalance:
   from the generator passed in) pushed through the posterior's Cholesky factor.
 
 Alarm with hysteresis: it rises when P >= ``p_on`` and falls only when P <= ``p_off``.
+
+An ``ambiguous`` frame (acquire.py: the grid posterior has real mass outside the filter's mode)
+is summarised by the grid's Gaussian mixture instead (``mixture_summary``,
+``mixture_exceed_probability``): the interval is the mixture marginal's 2.5 % and 97.5 %
+quantiles (cut to the domain), P(exceed) the mixture's, and the alarm steps on that P, so it
+rises only when the modes together make exceedance likely (>= ``p_on``) and falls only when
+they together make it unlikely (<= ``p_off``); modes that disagree leave it as it was.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 
+from .acquire import Mixture
 from .errors import ConfigError
 from .stats import Z95, truncated_normal_sf
 
-__all__ = ["AlarmConfig", "AlarmState", "alarm_config", "exceed_probability", "alarm_step", "parameter_summary"]
+__all__ = ["AlarmConfig", "AlarmState", "alarm_config", "exceed_probability", "alarm_step", "parameter_summary",
+           "mixture_summary", "mixture_exceed_probability", "MIN_WEIGHT"]
+
+MIN_WEIGHT = 1e-9
+"""Mixture components lighter than this are left out of quantiles and P(exceed) (their total is < 1e-6)."""
+
+_erf = np.vectorize(math.erf, otypes=[float])
 
 
 @dataclass(frozen=True)
@@ -104,3 +119,64 @@ def parameter_summary(
         }
         for i, name in enumerate(names)
     }
+
+
+def _heavy(mix: Mixture) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(weights (K,), means (K, n), covariances (K, n, n)) of the components that carry mass, renormalised."""
+    keep = mix.weights > MIN_WEIGHT
+    w = mix.weights[keep]
+    return w / w.sum(), mix.means[keep], mix.covs[keep]
+
+
+def _mixture_quantile(q: float, w: np.ndarray, mu: np.ndarray, sd: np.ndarray, low: float, high: float) -> float:
+    """The q quantile of sum_k w_k N(mu_k, sd_k^2) cut to [low, high], by bisection (to 1e-9 of the range)."""
+
+    def cdf(t: float) -> float:
+        return float(w @ (0.5 * (1.0 + _erf((t - mu) / (np.sqrt(2.0) * np.maximum(sd, 1e-300))))))
+
+    if cdf(low) >= q:
+        return low
+    if cdf(high) <= q:
+        return high
+    lo, hi = low, high
+    while hi - lo > 1e-9 * (high - low):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if cdf(mid) < q else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def mixture_summary(
+    names: list[str], units: list[str], mix: Mixture, x: np.ndarray, P: np.ndarray, low: np.ndarray,
+    high: np.ndarray,
+) -> dict[str, dict[str, float | str]]:
+    """{name: {mean, std, lo95, hi95, unit}} of a grid mixture: x (n,), P (n, n) its moments; the
+    interval between the marginal's 2.5 % and 97.5 % quantiles, cut to the domain [low, high]."""
+    w, mu, cov = _heavy(mix)
+    out = {}
+    for i, name in enumerate(names):
+        sd = np.sqrt(np.clip(cov[:, i, i], 0.0, None))
+        lo_i, hi_i = float(low[i]), float(high[i])
+        out[name] = {"mean": float(x[i]), "std": float(np.sqrt(max(P[i, i], 0.0))),
+                     "lo95": _mixture_quantile(0.025, w, mu[:, i], sd, lo_i, hi_i),
+                     "hi95": _mixture_quantile(0.975, w, mu[:, i], sd, lo_i, hi_i), "unit": units[i]}
+    return out
+
+
+def mixture_exceed_probability(mix: Mixture, low: np.ndarray, high: np.ndarray, cfg: AlarmConfig) -> float:
+    """P(magnitude > threshold) under a grid mixture: the weighted sum of its components' probabilities.
+
+    Planes: each of the fixed draws is given to one component (systematic assignment on the
+    cumulative weights, no new random numbers) and pushed through that component's Cholesky factor.
+    """
+    w, mu, cov = _heavy(mix)
+    if cfg.index is not None:
+        i = cfg.index
+        sf = [truncated_normal_sf(cfg.threshold, float(m), float(np.sqrt(max(c, 0.0))), float(low[i]), float(high[i]))
+              for m, c in zip(mu[:, i], cov[:, i, i], strict=True)]
+        return float(np.clip(w @ np.asarray(sf), 0.0, 1.0))
+    d = cfg.draws.shape[0]
+    comp = np.minimum(np.searchsorted(np.cumsum(w), (np.arange(d) + 0.5) / d), w.size - 1)
+    L = np.linalg.cholesky(cov + 1e-30 * np.eye(mu.shape[1]))
+    samples = mu[comp] + np.einsum("dij,dj->di", L[comp], cfg.draws)
+    mags = np.stack([np.hypot(samples[:, r], samples[:, m]) for r, m in cfg.planes], axis=1)
+    return float(np.mean(mags.max(axis=1) > cfg.threshold))

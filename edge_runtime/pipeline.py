@@ -16,6 +16,15 @@ A node's first ``acquire_frames`` diagnosed frames are scored on a grid of the s
 filter then starts from the grid posterior around its mode. Until then, and until the filter
 has accepted ``settle_frames`` updates in a row, records carry ``acquiring`` and the alarm is
 held (once per node: later outliers are flagged as such).
+
+Ambiguity (docs/edge.md, "Ambiguous frames"): when the grid posterior at the first fix, or the
+tracker's mode check after a jump, has more than ``AMBIGUITY_MASS`` of its mass outside the
+basin handed to the filter, the node keeps that grid, adds each accepted frame to it, and its
+records carry ``ambiguous`` with the grid mixture's intervals and P(exceed) (the alarm steps on
+that P), until the mass outside the basin falls below the threshold; the filter is then
+restarted from the grid's one mode if it is not already there (outside the chi-square 0.999
+ellipse of their two covariances). Only frames at a new speed (``AMBIGUITY_SPEED_STEP``) are
+added, and what an ambiguous grid shows is computed once per change (``Ambiguity``).
 """
 
 from __future__ import annotations
@@ -30,10 +39,18 @@ import numpy as np
 
 from firmware_protocol import AccelBlock, DecodeError, Status, Summary1X
 
-from .acquire import GridState, grid_moments, grid_step, make_grid
+from .acquire import AMBIGUITY_MASS, GridState, Mixture, grid_mixture, grid_step, make_grid, mixture_moments
 from .bundle import Bundle
 from .ekf import FilterState, initial_state
-from .estimate import AlarmState, alarm_config, alarm_step, exceed_probability, parameter_summary
+from .estimate import (
+    AlarmState,
+    alarm_config,
+    alarm_step,
+    exceed_probability,
+    mixture_exceed_probability,
+    mixture_summary,
+    parameter_summary,
+)
 from .protocol import (
     NodeHealth,
     Received,
@@ -43,15 +60,38 @@ from .protocol import (
     summary_displacement_um,
 )
 from .spectrum import OneX, check_one_x, one_x
+from .stats import chi2_ppf
 from .surrogate import SurrogateModel
 from .tracker import TrackResult, filter_config, prior, track
 
-__all__ = ["Settings", "Counters", "NodeState", "Pipeline", "latency_percentiles"]
+__all__ = ["Settings", "Counters", "NodeState", "Ambiguity", "Pipeline", "latency_percentiles", "AMBIGUITY_SPEED_STEP"]
 
 log = logging.getLogger("edge_runtime")
 
 MIN_SPEED_FRAC = 0.1
 """Default minimum speed for diagnosis, fraction of the top of the bundle's speed domain."""
+
+
+AMBIGUITY_SPEED_STEP = 0.005
+"""A frame is added to an ambiguous node's grid only when its speed differs from every speed the grid
+holds by more than this fraction: the grid's surrogate error is shared by its frames (acquire.py), so
+another frame at a speed it holds adds only the sensor noise's averaging, and costs a 1024-row ONNX call."""
+
+
+class Ambiguity(NamedTuple):
+    """A node's grid posterior while ambiguous, and what its records show (computed when it changes)."""
+
+    grid: GridState
+    speeds: tuple[float, ...]
+    """Speeds of the frames the grid holds, rad/s."""
+    shown: tuple[np.ndarray, np.ndarray]
+    """(mean (n,), covariance (n, n)) of the whole grid mixture."""
+    parameters: dict
+    """The record's parameters: the mixture's 95 % intervals (estimate.mixture_summary)."""
+    p_exceed: float
+    """The mixture's P(exceed)."""
+    outside: float
+    """Mass outside the handed-over basin, 0-1."""
 
 
 class NodeState(NamedTuple):
@@ -63,6 +103,9 @@ class NodeState(NamedTuple):
     alarm: AlarmState
     streak: int
     """Accepted filter updates in a row since the filter took over (saturates once settled)."""
+    ambiguity: Ambiguity | None = None
+    """The grid posterior kept after the filter took over while it is ambiguous (mass outside the
+    filter's basin > ``AMBIGUITY_MASS``); accepted frames at new speeds are added to it. None otherwise."""
 
 
 @dataclass(frozen=True)
@@ -211,7 +254,7 @@ class Pipeline:
         node = self._node(rec.node)
         state, alarm, streak = node.filter, node.alarm, node.streak
         diagnosed = not flags
-        result, shown, updated = None, (state.x, state.P), False
+        result, shown, updated, amb = None, (state.x, state.P), False, None
         if diagnosed:
             ood = self.model.out_of_domain(z, onex.speed_rad_s)
             elapsed = decode_s + (time.perf_counter() - t0)
@@ -219,7 +262,7 @@ class Pipeline:
             flags += ood + (["over_budget"] if late else [])
             c.diagnosed += 1
             if node.grid is not None and not (ood or late):
-                node, shown = self._acquire(node, z, onex.speed_rad_s)
+                node, shown, amb = self._acquire(node, z, onex.speed_rad_s)
                 state, updated = node.filter, True
                 result = TrackResult(None, None, 1)
             elif node.grid is not None:
@@ -229,6 +272,8 @@ class Pipeline:
                 shown = (state.x, state.P)
                 if result.info is not None:
                     updated = result.info.updated
+                    ambiguity, state = self._follow_ambiguity(node.ambiguity, state, result, z, onex.speed_rad_s)
+                    node, shown = node._replace(ambiguity=ambiguity), (state.x, state.P)
                     # once acquired, a node stays acquired: outliers after a step change are flagged as such
                     settled = streak >= self.settings.settle_frames
                     streak = streak + 1 if updated else (streak if settled else 0)
@@ -237,7 +282,14 @@ class Pipeline:
         else:
             for f in flags:
                 c.skipped[f] += 1
-        p = exceed_probability(shown[0], shown[1], self.model.low, self.model.high, self.alarm_cfg)
+        if node.grid is None:
+            amb = node.ambiguity
+        if amb is not None:
+            # the filter's mode is not the only one: intervals, P(exceed) and alarm from the whole grid mixture
+            flags.append("ambiguous")
+            shown, p = amb.shown, amb.p_exceed
+        else:
+            p = exceed_probability(shown[0], shown[1], self.model.low, self.model.high, self.alarm_cfg)
         if node.grid is not None or streak < self.settings.settle_frames:
             flags.append("acquiring")
         elif diagnosed:
@@ -254,18 +306,56 @@ class Pipeline:
                 flags.append("over_budget")
         c.latencies_ms.append(total_ms)
         c.cpu_ms.append(cpu_ms)
-        return self._record(rec, item, onex, z, shown, result, updated, p, alarm, diagnosed, flags,
+        return self._record(rec, item, onex, z, shown, amb, result, updated, p, alarm, diagnosed, flags,
                             {"decode": 1e3 * decode_s, "spectrum": 1e3 * (t_spec - t0),
                              "filter": 1e3 * (t_end - t_spec), "total": total_ms, "cpu": cpu_ms})
 
-    def _acquire(self, node: NodeState, z: np.ndarray, speed: float) -> tuple[NodeState, tuple]:
-        """One frame into the grid posterior; after ``acquire_frames`` frames the filter starts from it."""
+    def _ambiguity(self, grid: GridState, speeds: tuple[float, ...]) -> tuple[Ambiguity | None, Mixture]:
+        """(what an ambiguous grid shows, or None when its mass outside the basin is <= the threshold; its mixture)."""
+        mix = grid_mixture(grid, self.grid)
+        if mix.outside <= AMBIGUITY_MASS:
+            return None, mix
+        x, P = mixture_moments(mix, basin=False)
+        low, high = self.model.low, self.model.high
+        params = mixture_summary(self.model.state_names, self.units, mix, x, P, low, high)
+        p = mixture_exceed_probability(mix, low, high, self.alarm_cfg)
+        return Ambiguity(grid, speeds, (x, P), params, p, mix.outside), mix
+
+    def _acquire(self, node: NodeState, z: np.ndarray, speed: float) -> tuple[NodeState, tuple, Ambiguity | None]:
+        """One frame into the grid posterior; after ``acquire_frames`` frames the filter starts from it
+        (the grid is kept as the node's ambiguity while its mass outside the basin is above the threshold)."""
         grid = grid_step(node.grid if node.grid.frames else None, z, speed, self.model, self.grid, self.cfg.sensor_var)
-        shown = grid_moments(grid, self.grid, basin=False)
+        amb, mix = self._ambiguity(grid, (float(speed),))
+        shown = mixture_moments(mix, basin=False)
         if grid.frames < self.settings.acquire_frames:
-            return node._replace(grid=grid), shown
-        x0, P0 = grid_moments(grid, self.grid, basin=True)
-        return node._replace(filter=initial_state(x0, P0, self.model.p, self.cfg.q_floor), grid=None), shown
+            return node._replace(grid=grid), shown, amb
+        x0, P0 = mixture_moments(mix, basin=True)
+        return node._replace(filter=initial_state(x0, P0, self.model.p, self.cfg.q_floor), grid=None,
+                             ambiguity=amb), shown, amb
+
+    def _follow_ambiguity(self, amb: Ambiguity | None, state: FilterState, result: TrackResult,
+                          z: np.ndarray, speed: float) -> tuple[Ambiguity | None, FilterState]:
+        """(ambiguity kept, filter state) after a filter step.
+
+        A mode check's grid replaces the one kept; an accepted frame at a new speed is added to
+        the one kept. When a kept grid resolves (mass outside its basin <= the threshold), the
+        filter is restarted from that basin unless it already lies in it.
+        """
+        if result.grid is not None:
+            return self._ambiguity(result.grid, (float(speed),))[0], state
+        if amb is None or not result.info.updated:
+            return amb, state
+        if np.min(np.abs(np.asarray(amb.speeds) - speed)) <= AMBIGUITY_SPEED_STEP * speed:
+            return amb, state
+        grid = grid_step(amb.grid, z, speed, self.model, self.grid, self.cfg.sensor_var)
+        new, mix = self._ambiguity(grid, (*amb.speeds, float(speed)))
+        if new is not None:
+            return new, state
+        x0, P0 = mixture_moments(mix, basin=True)
+        d = x0 - state.x
+        if float(d @ np.linalg.solve(state.P + P0, d)) > chi2_ppf(0.999, self.model.n):
+            state = initial_state(x0, P0, self.model.p, self.cfg.q_floor)._replace(k=state.k)
+        return None, state
 
     def _track(self, rec, item, state, z, speed, predict_only, flags):
         """The EKF step, with numerical trouble turned into a flag."""
@@ -288,7 +378,7 @@ class Pipeline:
                 flags.append("clipped_to_domain")
         return state, result
 
-    def _record(self, rec, item, onex, z, shown, result, updated, p, alarm, diagnosed, flags, latency) -> dict:
+    def _record(self, rec, item, onex, z, shown, amb, result, updated, p, alarm, diagnosed, flags, latency) -> dict:
         info = None if result is None else result.info
         one_x_list = []
         if onex is not None:
@@ -307,7 +397,7 @@ class Pipeline:
             "measurement_um": None if z is None else [float(v) for v in z],
             "prediction_um": None if result is None or result.h is None else [float(v) for v in result.h],
             "parameters": parameter_summary(self.model.state_names, self.units, shown[0], shown[1],
-                                            self.model.low, self.model.high),
+                                            self.model.low, self.model.high) if amb is None else amb.parameters,
             "p_exceed": p,
             "threshold": self.alarm_cfg.threshold,
             "alarm": "alarm" if alarm.active else "ok",

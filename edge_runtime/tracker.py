@@ -24,7 +24,9 @@ started at the old state converges to the nearest fit: on the ``segments`` scena
 segment the static posterior is 76 nats higher at 1.00 m. Which fit is right is only told
 apart by the speed variation of the following frames (measured: the 0.57 m state fits the
 first frames after the step better, 1.00 m the rest), hence a race, not a one-frame choice;
-the grid cell's coarse likelihood is not compared with the local state's directly.
+the grid cell's coarse likelihood is not compared with the local state's directly. The mode
+check's grid goes back in ``TrackResult.grid``: the pipeline measures its mass outside the
+basin and, when it is ambiguous, reports the grid mixture (docs/edge.md, "Ambiguous frames").
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .acquire import Grid, grid_moments, grid_step, make_grid
+from .acquire import Grid, GridState, grid_moments, grid_step, make_grid
 from .bundle import Bundle
 from .ekf import FilterConfig, FilterState, StepInfo, adapt_q, initial_state, iterated_update, predict
 from .stats import chi2_ppf
@@ -65,6 +67,8 @@ class TrackResult(NamedTuple):
     """Linearisations (ONNX calls) the update used; 0 for a predict-only frame."""
     reacquired: bool = False
     """True when the mode check after a run of outliers restarted the filter from the grid posterior."""
+    grid: GridState | None = None
+    """The mode check's grid posterior when this frame ran one (the pipeline measures its ambiguity), else None."""
 
 
 def filter_config(
@@ -166,8 +170,8 @@ def _track_one(state: FilterState, z, speed_rad_s: float, model: SurrogateModel,
     if float(d @ np.linalg.solve(state.P + P0, d)) > _lr_gate(model.n):
         # the grid's mode is another state: track both and let the next frames decide
         return state._replace(rival=initial_state(x0, P0, model.p, cfg.q_floor)._replace(k=state.k)), \
-            TrackResult(info, first[0], iters)
-    return state, TrackResult(info, first[0], iters)
+            TrackResult(info, first[0], iters, grid=gs)
+    return state, TrackResult(info, first[0], iters, grid=gs)
 
 
 @functools.lru_cache(maxsize=8)

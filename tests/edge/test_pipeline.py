@@ -196,7 +196,9 @@ def test_the_grid_first_fix_brackets_the_truth_from_the_first_frame(bundle):
         ok = [r["parameters"]["magnitude"]["lo95"] <= truth[0] <= r["parameters"]["magnitude"]["hi95"] for r in recs]
         inside_first.append(ok[0])
         inside_later.append(all(ok[3:]))
-        assert recs[0]["flags"] == ["acquiring"] and recs[0]["onnx_calls"] == 1
+        # one frame from the broad prior may fit several modes: then it says so (docs/edge.md, "Ambiguous frames")
+        assert "acquiring" in recs[0]["flags"] and set(recs[0]["flags"]) <= {"acquiring", "ambiguous"}
+        assert recs[0]["onnx_calls"] == 1
         assert pipe._node(0).grid is None  # handed over to the filter after 3 frames
     assert all(inside_first) and all(inside_later), (inside_first, inside_later)
 
