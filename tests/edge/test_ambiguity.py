@@ -68,3 +68,23 @@ def pipe_free_of_grid(records):
     """The flag, once cleared, stays cleared over the varying-speed frames."""
     seen = [i for i, r in enumerate(records) if "ambiguous" in r["flags"]]
     return all("ambiguous" not in r["flags"] for r in records[seen[-1] + 1:])
+
+
+def test_mixture_interval_and_exceedance_of_two_separated_modes():
+    from edge_runtime.acquire import Mixture, mixture_moments
+    from edge_runtime.estimate import AlarmConfig, mixture_exceed_probability, mixture_summary
+
+    w = np.array([0.7, 0.3])
+    means = np.array([[1.0, 0.0], [5.0, 0.0]])
+    covs = np.array([np.diag([0.01, 1.0])] * 2)
+    mix = Mixture(w, means, covs, np.array([True, False]), 0.3)
+    low, high = np.array([-10.0, -10.0]), np.array([10.0, 10.0])
+    x, P = mixture_moments(mix, basin=False)
+    s = mixture_summary(["a", "b"], ["u", "u"], mix, x, P, low, high)["a"]
+    assert s["lo95"] < 1.0 < 5.0 < s["hi95"] < 5.3 and s["lo95"] > 0.7  # each mode's tails, not a Gaussian's
+    assert np.isclose(s["mean"], 0.7 * 1.0 + 0.3 * 5.0)
+    scalar = AlarmConfig(3.0, 0, (), None)
+    assert np.isclose(mixture_exceed_probability(mix, low, high, scalar), 0.3, atol=1e-9)
+    # planes: |(a, b)| > 3 is the second mode's (its b sd 1 leaves the first mode above 3 with P ~ 0.005)
+    planes = AlarmConfig(3.0, None, ((0, 1),), np.random.default_rng(0).standard_normal((4096, 2)))
+    assert 0.3 <= mixture_exceed_probability(mix, low, high, planes) < 0.36
