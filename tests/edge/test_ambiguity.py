@@ -21,12 +21,13 @@ def bundle():
     return load_bundle()
 
 
-def _run(bundle, speeds, seed=1):
+def _run(bundle, speeds, seed=1, truths=None):
     pipe = Pipeline(bundle)
     rng = np.random.default_rng(seed)
     records = []
     for seq, speed in enumerate(speeds):
-        amp = pipe.model.predict(TRUTH, speed)[0] + 0.01 * rng.standard_normal(2)  # the 0.01 um sensor noise
+        truth = TRUTH if truths is None else truths[seq]
+        amp = pipe.model.predict(truth, speed)[0] + 0.01 * rng.standard_normal(2)  # the 0.01 um sensor noise
         item = Summary1X(seq, seq * 800_000, amp * 1e-6 * speed**2, np.zeros(2), speed, window_s=0.8)
         records.append(pipe.handle(Received(0, item)))
     return pipe, records
@@ -56,7 +57,7 @@ def test_speed_variation_resolves_the_ambiguity_to_the_truth(bundle):
     _, records = _run(bundle, speeds)
     assert "ambiguous" in records[14]["flags"]
     last = records[-1]
-    assert "ambiguous" not in last["flags"] and pipe_free_of_grid(records)
+    assert "ambiguous" not in last["flags"] and _stays_cleared(records)
     m = last["parameters"]["magnitude"]
     assert _covers(last, TRUTH) and not _covers(last, [1.35e-4, 0.97])
     assert m["hi95"] - m["lo95"] < 0.2 * (records[14]["parameters"]["magnitude"]["hi95"]
@@ -64,7 +65,19 @@ def test_speed_variation_resolves_the_ambiguity_to_the_truth(bundle):
     assert last["alarm"] == "alarm"  # 3e-4 kg m is over the permissible unbalance once one mode is left
 
 
-def pipe_free_of_grid(records):
+def test_a_jump_into_the_ambiguous_state_is_flagged_by_the_mode_check(bundle):
+    # (1.2e-4 kg m, 0.60 m) under speed variation, then a step to TRUTH held at exactly 3000 rad/s
+    speeds = [3000.0 + 100.0 * np.sin(k / 3.0) for k in range(30)] + [3000.0] * 20
+    truths = [np.array([1.2e-4, 0.60])] * 30 + [TRUTH] * 20
+    _, records = _run(bundle, speeds, truths=truths)
+    assert all("ambiguous" not in r["flags"] for r in records[5:30])
+    flagged = [i for i, r in enumerate(records) if i >= 30 and "ambiguous" in r["flags"]]
+    assert flagged and records[flagged[0]]["onnx_calls"] > 1  # raised by the mode check's grid after the run
+    assert all("ambiguous" in r["flags"] for r in records[flagged[0]:])
+    assert _covers(records[-1], TRUTH) and _covers(records[-1], [1.35e-4, 0.97])
+
+
+def _stays_cleared(records):
     """The flag, once cleared, stays cleared over the varying-speed frames."""
     seen = [i for i, r in enumerate(records) if "ambiguous" in r["flags"]]
     return all("ambiguous" not in r["flags"] for r in records[seen[-1] + 1:])
