@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..common import emit_json
+from ..common import emit_json, progress
 from ..physics.commands import model_arg
 from ..surrogates.predictor import DEVICE_HELP, surrogate_predictor
 from .likelihood import DEFAULT_CONFIG
@@ -67,8 +67,6 @@ def _cmd_calibration_modes(args: argparse.Namespace) -> int:
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from ..physics.rotor_model import load_model
     from ..physics.solver import ImbalanceSolver
     from ..uncertainty.experiment import load_calibrators
@@ -84,7 +82,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     noise = [float(v) for v in args.noise.split(",")] if args.noise else None
 
     def progress_factory(total, desc):
-        bar = tqdm(total=total, desc=desc, unit="it", file=sys.stderr, mininterval=1.0)
+        bar, _ = progress(total, desc, "it", mininterval=1.0)
 
         def update(n, info):
             bar.update(n)

@@ -58,12 +58,9 @@ def write_report(spec: RotorSpec, out: Path, log=print, progress=None) -> dict:
     """
     bar = None
     if progress is None:
-        import sys
+        from ..common import progress as progress_bar
 
-        from tqdm import tqdm
-
-        bar = tqdm(total=3 * 81, desc="modal analyses", unit="speed", file=sys.stderr, mininterval=0.5)
-        progress = bar.update
+        bar, progress = progress_bar(3 * 81, "modal analyses", "speed")
     import matplotlib
 
     matplotlib.use("Agg")
