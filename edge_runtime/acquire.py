@@ -24,7 +24,8 @@ and by Sherman-Morrison, gamma_j = 1 / (sigma_s^2 + sum_k s_kj^2):
     log w_g = -1/2 [ c - b^T (A + D^-1)^-1 b + log det(I + D A) ]      (constants dropped)
 
 (G_kj the row of dh_j/dx). One ONNX call per frame, of at most G rows (G <= ``MAX_POINTS``;
-fewer once points are pruned, below). Why
+fewer once points are pruned, below); the mode check's frames, all there at once, in one call
+(``grid_steps``). Why
 shared: with the errors independent frame to frame, log(sigma_s^2 + sigma_BVS^2) was charged
 once per frame and, at one steady speed, after 20 frames the truth's mode lay 15 nats below
 two others that the surrogate gives a smaller sd (docs/edge.md, "Ambiguous frames").
@@ -65,8 +66,8 @@ import numpy as np
 
 from .surrogate import SurrogateModel
 
-__all__ = ["Grid", "GridState", "Mixture", "make_grid", "grid_step", "grid_mixture", "mixture_moments", "grid_moments",
-           "MAX_POINTS", "BASIN_CELLS", "AMBIGUITY_MASS", "PRUNE_NATS"]
+__all__ = ["Grid", "GridState", "Mixture", "make_grid", "grid_step", "grid_steps", "grid_mixture", "mixture_moments",
+           "grid_moments", "MAX_POINTS", "BASIN_CELLS", "AMBIGUITY_MASS", "PRUNE_NATS"]
 
 MAX_POINTS = 1024
 """Largest grid: 32 x 32 for two states, 5^4 for four."""
@@ -210,30 +211,47 @@ def grid_step(gs: GridState | None, z: np.ndarray, speed: float, model: Surrogat
     One ONNX call of the active points and their axis neighbours (<= ``len(grid.points)`` rows);
     then the points more than ``prune_nats`` below the best are pruned (module docstring).
     """
+    return grid_steps(gs, np.asarray(z, dtype=float)[None, :], (speed,), model, grid, sensor_var,
+                      prune_nats=prune_nats)
+
+
+def grid_steps(gs: GridState | None, zs: np.ndarray, speeds, model: SurrogateModel, grid: Grid,
+               sensor_var: float, *, prune_nats: float = PRUNE_NATS) -> GridState:
+    """Add K frames' statistics (zs (K, m) um at speeds (K,) rad/s) to every active grid point at once.
+
+    One ONNX call for all K frames; the pruning runs once, after them: the same as K ``grid_step``
+    calls that prune only after the last (a frame's statistics do not depend on the others', only
+    which points are still evaluated does). What the tracker's mode check uses: its frames are all
+    there when it runs, and one call with one pass over the grid costs about what one frame does.
+    """
+    zs = np.asarray(zs, dtype=float)
+    K = zs.shape[0]
     G, n = grid.points.shape
     active = np.ones(G, dtype=bool) if gs is None or gs.active is None else gs.active
     idx = np.flatnonzero(active)
     rows = np.flatnonzero(_with_neighbours(active, grid.shape)) if idx.size < G else idx
-    mean_r, var_r = model.predict_many(grid.points[rows], speed)  # (rows, m) um, um^2
-    m = mean_r.shape[1]
+    mean_r, var_r = model.predict_speeds(grid.points[rows], speeds)  # (K, rows, m) um, um^2
+    m = mean_r.shape[2]
     every = idx.size == G  # every point active (a grid's first frame): whole arrays, no gather or scatter
     if every:
         mean, var = mean_r, var_r
     else:
-        mean = np.full((G, m), np.nan)  # points not evaluated stay NaN: no active point's difference uses them
-        mean[rows] = mean_r
-        var = np.zeros((G, m))
-        var[rows] = var_r
-    grads = np.gradient(mean.reshape(*grid.shape, m), *grid.spacing, axis=tuple(range(n)))
+        mean = np.full((K, G, m), np.nan)  # points not evaluated stay NaN: no active point's difference uses them
+        mean[:, rows] = mean_r
+        var = np.zeros((K, G, m))
+        var[:, rows] = var_r
+    grads = np.gradient(mean.reshape(K, *grid.shape, m), *grid.spacing, axis=tuple(range(1, n + 1)))
     grads = grads if isinstance(grads, list | tuple) else [grads]
-    Gk = np.stack([g.reshape(-1, m) if every else g.reshape(-1, m)[idx] for g in grads], axis=-1)  # (g, m, n)
-    mean_a, var_a = (mean, var) if every else (mean[idx], var[idx])
-    r = z - mean_a
+    # (K, g, m, n): dh/dx of every frame at every active point
+    Gk = np.stack([g.reshape(K, -1, m) if every else g.reshape(K, -1, m)[:, idx] for g in grads], axis=-1)
+    mean_a, var_a = (mean, var) if every else (mean[:, idx], var[:, idx])
+    r = zs[:, None, :] - mean_a  # (K, g, m)
     sd = np.sqrt(np.clip(var_a, 0.0, None))
-    add = (np.einsum("gmi,gmj->gmij", Gk, Gk), Gk * r[..., None], r * r, Gk * sd[..., None], sd * r, var_a)
+    add = (np.einsum("kgmi,kgmj->gmij", Gk, Gk), (Gk * r[..., None]).sum(axis=0), (r * r).sum(axis=0),
+           (Gk * sd[..., None]).sum(axis=0), (sd * r).sum(axis=0), var_a.sum(axis=0))
     first = gs is None or gs.Sgg is None
     if first and every:
-        new = add  # a grid's first frame on every point: the sums are this frame's terms (fresh arrays)
+        new = add  # a grid's first frames on every point: the sums are these frames' terms (fresh arrays)
     else:
         new = ((np.zeros((G, m, n, n)), np.zeros((G, m, n)), np.zeros((G, m)), np.zeros((G, m, n)), np.zeros((G, m)),
                 np.zeros((G, m))) if first else tuple(old.copy() for old in gs[3:9]))
@@ -242,8 +260,8 @@ def grid_step(gs: GridState | None, z: np.ndarray, speed: float, model: Surrogat
                 acc += a
             else:
                 acc[idx] += a
-    frames = 1 if gs is None else gs.frames + 1
-    speeds = (*(() if gs is None else gs.speeds), float(speed))
+    frames = K if gs is None else gs.frames + K
+    speeds = (*(() if gs is None else gs.speeds), *(float(w) for w in np.asarray(speeds, dtype=float).reshape(-1)))
     out = GridState(np.zeros(G), frames, float(sensor_var), *new, active=active, speeds=speeds)
     loglik = _cell(out, grid, moments=False)[0]
     keep = loglik >= loglik.max() - prune_nats

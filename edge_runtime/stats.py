@@ -6,6 +6,7 @@ power series, Abramowitz & Stegun 6.5.29), by bisection; normal_cdf uses math.er
 
 from __future__ import annotations
 
+import functools
 import math
 
 __all__ = ["normal_cdf", "chi2_cdf", "chi2_ppf", "truncated_normal_sf", "Z95"]
@@ -39,8 +40,11 @@ def chi2_cdf(x: float, k: int) -> float:
     return _lower_gamma_regularised(k / 2.0, x / 2.0)
 
 
+@functools.lru_cache(maxsize=128)
 def chi2_ppf(p: float, k: int) -> float:
-    """Chi-square quantile: the x with chi2_cdf(x, k) = p, 0 < p < 1 (bisection to 1e-12 relative)."""
+    """Chi-square quantile: the x with chi2_cdf(x, k) = p, 0 < p < 1 (bisection to 1e-12 relative).
+
+    Cached: the filter asks for the same few quantiles (its gates) on many frames."""
     if not 0.0 < p < 1.0:
         raise ValueError(f"p={p} must be in (0, 1)")
     lo, hi = 0.0, max(1.0, 2.0 * k)

@@ -194,53 +194,66 @@ class SurrogateModel:
         return mean[0], var[0]
 
     def predict_many(self, X: np.ndarray, speed: float) -> tuple[np.ndarray, np.ndarray]:
-        """Mean (G, m) um and BVS-corrected variance (G, m) um^2 at states X (G, n), one ONNX call.
+        """Mean (G, m) um and BVS-corrected variance (G, m) um^2 at states X (G, n) and speed rad/s.
 
-        What ``Bundle.predict`` returns for these rows, with the rows written as float32 directly
-        (the session's input type) and the session called here. With ``magnitude_affine`` declared
-        and rows sharing their other state values, one network row per distinct other value and the
-        affine reconstruction of the module docstring (equal to float32 rounding). FloatingPointError
-        as ``evaluate``.
+        ``predict_speeds`` at one speed: what ``Bundle.predict`` returns for these rows (module
+        docstring), one ONNX call. FloatingPointError as ``evaluate``.
+        """
+        mean, var = self.predict_speeds(X, (speed,))
+        return mean[0], var[0]
+
+    def predict_speeds(self, X: np.ndarray, speeds) -> tuple[np.ndarray, np.ndarray]:
+        """Mean (K, G, m) um and BVS-corrected variance (K, G, m) um^2 at states X (G, n), each of K speeds rad/s.
+
+        One ONNX call for all K speeds, with the rows written as float32 directly (the session's
+        input type). With ``magnitude_affine`` declared and rows sharing their other state values,
+        one network row per distinct other value and speed, and the affine reconstruction of the
+        module docstring (equal to float32 rounding). FloatingPointError as ``evaluate``.
         """
         X = np.asarray(X, dtype=float)
-        if self._affine is not None and X.shape[0] > 1:
+        speeds = np.asarray(speeds, dtype=float).reshape(-1)
+        G = X.shape[0]
+        if self._affine is not None and G > 1:
             k, others, x_mean, x_std, y_mean, m_ref = self._affine
             if others.size == 1:  # one other state (the grid's location): a 1-D unique, ~10x cheaper than axis=0
                 keys, inv = np.unique(X[:, others[0]], return_inverse=True)
                 keys = keys[:, None]
             else:
                 keys, inv = np.unique(X[:, others], axis=0, return_inverse=True)
-            if keys.shape[0] < X.shape[0]:
+            if keys.shape[0] < G:
                 ref = np.empty((keys.shape[0], self.n))
                 ref[:, others] = keys
                 ref[:, k] = m_ref
-                mean_ref, var_ref = self._raw_many(ref, speed)
+                mean_ref, var_ref = self._raw_many(ref, speeds)  # (K, keys, m)
                 # s as the graph computes it: (x_0 - x_mean) / x_std in float32
                 s_ref = float((np.float32(m_ref) - x_mean) / x_std)
                 s = ((X[:, k].astype(np.float32) - x_mean) / x_std).astype(np.float64)
                 inv = inv.reshape(-1)
-                mean = s[:, None] * ((mean_ref - y_mean) / s_ref)[inv] + y_mean  # s gbar + y_mean
-                var = (s * s)[:, None] * (var_ref / (s_ref * s_ref))[inv]  # s^2 v
+                mean = s[:, None] * ((mean_ref - y_mean) / s_ref)[:, inv] + y_mean  # s gbar + y_mean
+                var = (s * s)[:, None] * (var_ref / (s_ref * s_ref))[:, inv]  # s^2 v
                 return mean, self._bvs(var)
-        mean, var = self._raw_many(X, speed)
+        mean, var = self._raw_many(X, speeds)
         return mean, self._bvs(var)
 
-    def _raw_many(self, X: np.ndarray, speed: float) -> tuple[np.ndarray, np.ndarray]:
-        """Mean (G, m) um and raw ensemble variance (G, m) um^2 at states X (G, n): one ONNX call."""
-        rows = np.empty((X.shape[0], len(self.bundle.input_names)), dtype=np.float32)
-        rows[:, self._idx_state] = X
+    def _raw_many(self, X: np.ndarray, speeds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Mean (K, G, m) um and raw ensemble variance (K, G, m) um^2 at states X (G, n), speeds (K,) rad/s.
+
+        One ONNX call of all K x G rows."""
+        K, G = speeds.size, X.shape[0]
+        rows = np.empty((K, G, len(self.bundle.input_names)), dtype=np.float32)
+        rows[:, :, self._idx_state] = X
         if self.p:
-            rows[:, self._idx_consider] = self.c_mean
-        rows[:, self._idx_speed] = speed
-        mean32, var32 = self.bundle.session.run(self._onnx_out, {self._onnx_in: rows})
-        mean, var = mean32.astype(np.float64), var32.astype(np.float64)
+            rows[:, :, self._idx_consider] = self.c_mean
+        rows[:, :, self._idx_speed] = speeds[:, None]
+        mean32, var32 = self.bundle.session.run(self._onnx_out, {self._onnx_in: rows.reshape(K * G, -1)})
+        mean, var = mean32.astype(np.float64).reshape(K, G, -1), var32.astype(np.float64).reshape(K, G, -1)
         if not (math.isfinite(mean.sum()) and math.isfinite(var.sum()) and float(var.min(initial=0.0)) >= 0.0):
-            raise FloatingPointError(f"surrogate output not finite (or a variance < 0) for {len(mean)} input rows")
+            raise FloatingPointError(f"surrogate output not finite (or a variance < 0) for {K * G} input rows")
         return mean, var
 
     def _bvs(self, var: np.ndarray) -> np.ndarray:
-        """The BVS-corrected variance (G, m) um^2 of raw variances (G, m) um^2."""
-        return np.column_stack([c.transform(var[:, j]) for j, c in enumerate(self.bundle.calibrators)])
+        """The BVS-corrected variance (..., m) um^2 of raw variances (..., m) um^2."""
+        return np.stack([c.transform(var[..., j]) for j, c in enumerate(self.bundle.calibrators)], axis=-1)
 
     def _stencil_template(self) -> None:
         """The parts of the Jacobian stencil that do not change from frame to frame, built once.
@@ -280,26 +293,41 @@ class SurrogateModel:
         FloatingPointError when the session returns a non-finite mean or a non-finite or negative
         variance (the pipeline then flags the frame ``filter_error`` and leaves the state as it was).
         """
+        return self.evaluate_speeds(x, (speed,))[0]
+
+    def evaluate_speeds(self, x: np.ndarray, speeds) -> list[Evaluation]:
+        """``evaluate`` at x (n,) for each of K speeds rad/s, the K stencils in one ONNX call.
+
+        What the filter's handover (tracker.start_state) needs at the grid's frames: one call, where
+        one per speed paid the session's fixed cost K times.
+        """
         n = self.n
         x = np.asarray(x, dtype=float)
+        K = len(speeds)
         lo_x = np.maximum(x - self._x_step, self.low)
         hi_x = np.minimum(x + self._x_step, self.high)
-        rows = self._stencil.copy()
-        # the state and speed entries in one scatter (rounded to float32 once, as they are written)
-        rows.reshape(-1)[self._fill_dst] = np.concatenate((x, hi_x, lo_x, (speed,)))[self._fill_src]
+        rows = self._stencil.copy() if K == 1 else np.tile(self._stencil, (K, 1))
+        # the state and speed entries of every stencil in one scatter (rounded to float32 once, as they are written)
+        values = np.empty((K, 3 * n + 1))
+        values[:, : 3 * n] = np.concatenate((x, hi_x, lo_x))
+        values[:, 3 * n] = speeds
+        rows.reshape(K, -1)[:, self._fill_dst] = values[:, self._fill_src]
         mean32, var32 = self.bundle.session.run(self._onnx_out, {self._onnx_in: rows})
-        mean = mean32.astype(np.float64)
-        var0 = var32[0].tolist()
+        R = self._stencil.shape[0]
+        mean = mean32.astype(np.float64).reshape(K, R, -1)
+        centre = var32[::R].tolist()  # (K, m): the variance used is the centre row's
         # a sum of float32 values in float64 cannot overflow: it is finite exactly when every value is
-        if not (math.isfinite(mean.sum()) and all(0.0 <= v < math.inf for v in var0)):
+        if not (math.isfinite(mean.sum()) and all(0.0 <= v < math.inf for row in centre for v in row)):
             # numerical trouble, not bad input: the filter must not take it (the pipeline flags the frame)
             raise FloatingPointError(f"surrogate output not finite (or a variance < 0) at state {x.tolist()}, "
-                                     f"speed {speed} rad/s")
-        var = np.array([c.transform_one(v) for c, v in zip(self.bundle.calibrators, var0, strict=True)])
+                                     f"speed(s) {list(speeds)} rad/s")
         # central differences of all n + p up/down row pairs at once, each over its actual width
         width = np.concatenate((np.where(hi_x > lo_x, hi_x - lo_x, 1.0), self._c_width))
-        J = ((mean[1::2] - mean[2::2]) / width[:, None]).T  # (m, n + p) = [H  H_c]
-        return Evaluation(mean[0], J[:, :n], J[:, n:], var)
+        J = ((mean[:, 1::2] - mean[:, 2::2]) / width[:, None]).transpose(0, 2, 1)  # (K, m, n + p) = [H  H_c]
+        cal = self.bundle.calibrators
+        return [Evaluation(mean[i, 0], J[i, :, :n], J[i, :, n:],
+                           np.array([c.transform_one(v) for c, v in zip(cal, centre[i], strict=True)]))
+                for i in range(K)]
 
     def _build_envelope(self, speeds: int = 64, per_dim: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(speeds (S,), largest |prediction| (S, m) um) over a grid of the state domain, one ONNX call."""

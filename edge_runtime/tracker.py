@@ -55,7 +55,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .acquire import Grid, GridState, grid_moments, grid_step, make_grid
+from .acquire import Grid, GridState, grid_moments, grid_steps, make_grid
 from .bundle import Bundle
 from .ekf import FilterConfig, FilterState, StepInfo, adapt_q, initial_state, iterated_update, predict
 from .errors import ConfigError
@@ -70,9 +70,9 @@ MAX_ITER = 5
 MODE_CHECK_RUN = 2
 """Outliers in a row after which the state the filter accepts next is checked against the grid."""
 MODE_CHECK_FRAMES = 4
-"""Most frames (the last of the run and the accepting one) the mode check scores on the grid: one
-ONNX call each, of the whole grid for the first and of the points acquire.py's pruning leaves
-for the others, so the frame that ends a long run stays well inside the budget."""
+"""Most frames (the last of the run and the accepting one) the mode check scores on the grid, all in
+one ONNX call of the whole grid (acquire.grid_steps), so the frame that ends a long run stays well
+inside the budget."""
 CONSIDER_UPDATE = 1.0
 """The partial update's beta when the bundle names none (ekf.py; docs/hil.md: why this value)."""
 RIVAL_FRAMES = 20
@@ -150,8 +150,8 @@ def start_state(x0: np.ndarray, P0: np.ndarray, speeds: tuple[float, ...], model
         Lambda = sum_k H_k^T R_k^-1 H_k,   S = -Lambda^-1 sum_k H_k^T R_k^-1 H_c,k   (solves, no inverse)
         P = P0 + S P_cc S^T,   C = cov(x, c) = S P_cc
 
-    (H, H_c, R at x0 and each frame's speed: one stencil ONNX call per frame the grid holds, 3
-    for the first fix, as many as a kept ambiguity's speeds when it resolves). Why: handed over
+    (H, H_c, R at x0 and each frame's speed: the stencils of all the frames the grid holds in one
+    ONNX call, 3 for the first fix, as many as a kept ambiguity's speeds when it resolves). Why: handed over
     with C = 0 and P = P0, the first frames' information counted as if the consider parameters
     were known: after 25 frames at 1.00 m the magnitude's mean sat 1.4 of the static posterior's
     sd off, and learning the consider parameters (``consider_update``) could not move it (C = 0:
@@ -163,8 +163,7 @@ def start_state(x0: np.ndarray, P0: np.ndarray, speeds: tuple[float, ...], model
         return state
     n, p = model.n, model.p
     Lam, M = np.zeros((n, n)), np.zeros((n, p))
-    for w in speeds:
-        ev = model.evaluate(x0, w)
+    for ev in model.evaluate_speeds(x0, speeds):
         Wr = 1.0 / (cfg.sensor_var + ev.var)  # R^-1, diagonal
         Lam += ev.H.T @ (Wr[:, None] * ev.H)
         M += ev.H.T @ (Wr[:, None] * ev.Hc)
@@ -269,10 +268,9 @@ def _track_one(state: FilterState, z, speed_rad_s: float, model: SurrogateModel,
     state = adapt_q(state._replace(pending=(), window=()), None, cfg)
     if len(pending) < MODE_CHECK_RUN:
         return state, TrackResult(info, first[0], iters)
-    gs = None
     frames = (*pending[1:][-MODE_CHECK_FRAMES + 1 :], (z, float(speed_rad_s)))
-    for z_j, w_j in frames:
-        gs = grid_step(gs, z_j, w_j, model, _grid(model), cfg.sensor_var)
+    gs = grid_steps(None, np.stack([z_j for z_j, _ in frames]), [w_j for _, w_j in frames], model, _grid(model),
+                    cfg.sensor_var)
     iters += len(frames)
     x0, P0 = grid_moments(gs, _grid(model), basin=True)
     d = x0 - state.x

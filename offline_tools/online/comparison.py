@@ -267,13 +267,14 @@ def coverage_monte_carlo(scenario: Scenario, solver: ImbalanceSolver, bundle: Bu
 
     ``coverage_95``: at each segment's last wholly-inside frame, for the magnitude (the alarm's
     quantity); also for the location and, per frame after the first ``settle`` frames of each
-    segment, for both.
+    segment, for both. Also every frame's total and filter-stage latency, ms (``latencies_ms``, ``filter_ms``).
     """
     settle = 5
-    ends, ends_loc, frames_mag, frames_loc, latencies = [], [], [], [], []
+    ends, ends_loc, frames_mag, frames_loc, latencies, filter_ms = [], [], [], [], [], []
     for seed in seeds:
         recs = run_pipeline(scenario, solver, bundle, seed)
         latencies += [r.total_ms for r in recs]
+        filter_ms += [r.filter_ms for r in recs]
         for s in range(len(scenario.imbalance)):
             seg = segment_frames(recs, s)
             if not seg:
@@ -285,4 +286,5 @@ def coverage_monte_carlo(scenario: Scenario, solver: ImbalanceSolver, bundle: Bu
             frames_loc += [bool(x[1]) for x in inside[settle:]]
     return {"seeds": len(seeds), "checkpoints": len(ends), "coverage_95": float(np.mean(ends)),
             "coverage_95_location": float(np.mean(ends_loc)), "coverage_95_per_frame": float(np.mean(frames_mag)),
-            "coverage_95_per_frame_location": float(np.mean(frames_loc)), "latencies_ms": latencies}
+            "coverage_95_per_frame_location": float(np.mean(frames_loc)), "latencies_ms": latencies,
+            "filter_ms": filter_ms}

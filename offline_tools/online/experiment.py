@@ -55,10 +55,16 @@ def run_experiment(scenario: str = "segments", seeds: int = 50, chains: int = 4,
     ratios = [r for s in segments for r in s["sd_ratio"]]
     t_diffs = [d for s in segments for d in s["tracker_mean_diff_in_dram_sd"]]
     t_ratios = [r for s in segments for r in s["tracker_sd_ratio"]]
-    ekf = float(np.mean([r.filter_ms for r in records])) * 1e-3
-    # the mean holds the few costly frames (grid first fix: 3 x 1024-row ONNX calls; the mode check
-    # after a jump); the median is a steady-state update
-    ekf_median = float(np.median([r.filter_ms for r in records])) * 1e-3
+    # the EKF's wall time per update: the mean over every frame of every run (seed 0's and the
+    # coverage seeds', 75 x 51 frames for ``segments``), what a long-running edge-diag pays per frame.
+    # It holds the few costly frames (the grid first fix; the mode check after a jump and the race
+    # that follows); the median is a steady-state update. Seed 0's run alone (75 frames, the first
+    # in the process: what was reported until 2026-12-16) is reported beside it; on its few costly
+    # frames it varied by +-20 % from run to run (docs/hil.md).
+    filter_ms = [r.filter_ms for r in records] + cov.pop("filter_ms")
+    ekf = float(np.mean(filter_ms)) * 1e-3
+    ekf_median = float(np.median(filter_ms)) * 1e-3
+    ekf_seed0 = float(np.mean([r.filter_ms for r in records])) * 1e-3
     dram = float(np.mean([s["dram_s"] for s in segments]))
     bench = {
         "scenario": sc.name,
@@ -75,6 +81,9 @@ def run_experiment(scenario: str = "segments", seeds: int = 50, chains: int = 4,
         "speedup": dram / ekf,
         "ekf_s_per_update_median": ekf_median,
         "speedup_median": dram / ekf_median,
+        "ekf_updates": len(filter_ms),
+        "ekf_s_per_update_seed0": ekf_seed0,
+        "speedup_seed0": dram / ekf_seed0,
         "coverage_95": cov["coverage_95"],
         "coverage_95_location": cov["coverage_95_location"],
         "coverage_95_per_frame": cov["coverage_95_per_frame"],

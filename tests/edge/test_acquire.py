@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from edge_runtime.acquire import PRUNE_NATS, grid_mixture, grid_step, make_grid, mixture_moments
+from edge_runtime.acquire import PRUNE_NATS, grid_mixture, grid_step, grid_steps, make_grid, mixture_moments
 from edge_runtime.surrogate import SurrogateModel
 
 SENSOR_VAR = 1e-4
@@ -13,14 +13,14 @@ SENSOR_VAR = 1e-4
 
 
 class _Counting:
-    """The model with the rows of each predict_many call recorded."""
+    """The model with the rows of each predict_speeds call recorded."""
 
     def __init__(self, model: SurrogateModel) -> None:
         self.model, self.rows = model, []
 
-    def predict_many(self, X, speed):
+    def predict_speeds(self, X, speeds):
         self.rows.append(len(X))
-        return self.model.predict_many(X, speed)
+        return self.model.predict_speeds(X, speeds)
 
 
 def _frames(model, truth, speeds, seed=0):
@@ -70,3 +70,25 @@ def test_a_pruned_frame_evaluates_only_the_survivors_and_their_neighbours(model)
     # every point left is within PRUNE_NATS of the best, every point dropped is not
     ll = gs.loglik[gs.active]
     assert np.all(ll >= ll.max() - PRUNE_NATS) and np.all(np.isneginf(gs.loglik[~gs.active]))
+
+
+@pytest.mark.parametrize("start", [0, 1])
+def test_frames_at_once_equal_frames_one_by_one_pruned_after_the_last(model, start):
+    """grid_steps (the mode check's: K frames, one call) is K grid_step calls with the pruning after the last only."""
+    grid = make_grid(model)
+    frames = _frames(model, (4.0e-4, 1.00), [2800.0, 2950.0, 3100.0, 3250.0], seed=3)
+    head = None if start == 0 else grid_step(None, *frames[0], model, grid, SENSOR_VAR)  # a grid already pruned
+    rest = frames[start:]
+    one_by_one = head
+    for z, w in rest[:-1]:
+        one_by_one = grid_step(one_by_one, z, w, model, grid, SENSOR_VAR, prune_nats=np.inf)
+    one_by_one = grid_step(one_by_one, *rest[-1], model, grid, SENSOR_VAR)
+    counting = _Counting(model)
+    at_once = grid_steps(head, np.stack([z for z, _ in rest]), [w for _, w in rest], counting, grid, SENSOR_VAR)
+    assert len(counting.rows) == 1  # one model call for all the frames
+    assert at_once.frames == len(frames) and at_once.speeds == tuple(w for _, w in frames)
+    np.testing.assert_array_equal(at_once.active, one_by_one.active)
+    kept = at_once.active
+    np.testing.assert_allclose(at_once.loglik[kept], one_by_one.loglik[kept], rtol=0, atol=1e-9)
+    for a, b in zip(at_once[3:9], one_by_one[3:9], strict=True):
+        np.testing.assert_allclose(a[kept], b[kept], rtol=1e-12, atol=1e-15)

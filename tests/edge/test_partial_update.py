@@ -105,10 +105,10 @@ class _LinearModel:
         self.Hc = {w: rng.normal(size=(m, p)) for w in speeds}
         self.var = np.array([0.05, 0.1])
 
-    def evaluate(self, x, speed):
+    def evaluate_speeds(self, x, speeds):
         from edge_runtime.surrogate import Evaluation
 
-        return Evaluation(h=self.H[speed] @ x, H=self.H[speed], Hc=self.Hc[speed], var=self.var)
+        return [Evaluation(h=self.H[w] @ x, H=self.H[w], Hc=self.Hc[w], var=self.var) for w in speeds]
 
 
 def test_the_handover_carries_what_the_consider_parameters_do_to_the_first_fix():

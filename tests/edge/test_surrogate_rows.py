@@ -86,3 +86,13 @@ def test_predict_many_refuses_a_non_finite_output(bundle, output):
     model.bundle = dataclasses.replace(bundle, session=NanSession())
     with pytest.raises(FloatingPointError, match="not finite"):
         model.predict_many(model.low + np.linspace(0.1, 0.9, 5)[:, None] * (model.high - model.low), 3000.0)
+
+
+def test_the_stencils_of_several_speeds_in_one_call_equal_one_call_each(bundle):
+    """evaluate_speeds (the handover's: one ONNX call) gives what evaluate gives at each speed, bit for bit."""
+    model = SurrogateModel(bundle)
+    x = model.low + 0.37 * (model.high - model.low)
+    speeds = (2100.0, 2650.0, 3300.0)
+    for one, many in zip([model.evaluate(x, w) for w in speeds], model.evaluate_speeds(x, speeds), strict=True):
+        for a, b in zip(one, many, strict=True):
+            np.testing.assert_array_equal(a, b)
