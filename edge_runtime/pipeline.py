@@ -25,7 +25,10 @@ records carry ``ambiguous`` with the grid mixture's intervals and P(exceed) (the
 that P), until the mass outside the basin falls below the threshold; the filter is then
 restarted from the grid's one mode if it is not already there (outside the chi-square 0.999
 ellipse of their two covariances). Only frames at a new speed (``AMBIGUITY_SPEED_STEP``) are
-added, and what an ambiguous grid shows is computed once per change (``Ambiguity``).
+added, and what an ambiguous grid shows is computed once per change (``Ambiguity``). Once the
+filter has moved out of where it was when the grid last took a frame (the state changed: a
+growing imbalance at one speed), the grid is rebuilt from the last ``AMBIGUITY_REBUILD_FRAMES``
+accepted frames instead, so that what the records show follows the state.
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ import numpy as np
 
 from firmware_protocol import AccelBlock, DecodeError, Status, Summary1X
 
-from .acquire import AMBIGUITY_MASS, GridState, Mixture, grid_mixture, grid_step, make_grid, mixture_moments
+from .acquire import AMBIGUITY_MASS, GridState, Mixture, grid_mixture, grid_step, grid_steps, make_grid, mixture_moments
 from .bundle import Bundle
 from .ekf import FilterState
 from .estimate import (
@@ -67,6 +70,7 @@ from .surrogate import SurrogateModel
 from .tracker import TrackResult, filter_config, prior, start_state, track
 
 __all__ = ["Settings", "Counters", "NodeState", "Ambiguity", "Pipeline", "latency_percentiles", "AMBIGUITY_SPEED_STEP",
+           "AMBIGUITY_REBUILD_FRAMES",
            "DEFAULT_ACQUIRE_FRAMES"]
 
 log = logging.getLogger("edge_runtime")
@@ -82,6 +86,13 @@ AMBIGUITY_SPEED_STEP = 0.005
 """A frame is added to an ambiguous node's grid only when its speed differs from every speed the grid
 holds by more than this fraction: the grid's surrogate error is shared by its frames (acquire.py), so
 another frame at a speed it holds adds only the sensor noise's averaging, and costs a 1024-row ONNX call."""
+AMBIGUITY_REBUILD_FRAMES = 2
+"""Accepted frames a stale ambiguous grid is rebuilt from (``Pipeline._follow_ambiguity``). The grid is
+a static model's posterior, so the window trades lag behind a changing state against averaging;
+measured on ``growth`` (steady speed, the imbalance x12 in 90 s), magnitude coverage of the 95 %
+interval after 5 frames for windows of 1 / 2 / 3 / 4 frames: 1.00 / 0.95 / 0.84 / 0.67 (seed 0;
+0.95 / 0.83-0.86 / 0.64-0.67 for 2 / 3 / 4 on seeds 1-2). 2: the shortest window that holds two
+speeds when the speed varies, so that a changing state can still resolve the ambiguity."""
 
 
 class Ambiguity(NamedTuple):
@@ -98,6 +109,9 @@ class Ambiguity(NamedTuple):
     """The mixture's P(exceed)."""
     outside: float
     """Mass outside the handed-over basin, 0-1."""
+    anchor: tuple[np.ndarray, np.ndarray] | None = None
+    """(mean (n,), covariance (n, n)) of the filter when the grid last took a frame: a filter that has
+    moved out of it since (chi-square 0.999) means the state changed, and the grid's frames are stale."""
 
 
 class NodeState(NamedTuple):
@@ -112,6 +126,9 @@ class NodeState(NamedTuple):
     ambiguity: Ambiguity | None = None
     """The grid posterior kept after the filter took over while it is ambiguous (mass outside the
     filter's basin > ``AMBIGUITY_MASS``); accepted frames at new speeds are added to it. None otherwise."""
+    recent: tuple[tuple[np.ndarray, float], ...] = ()
+    """The last ``AMBIGUITY_REBUILD_FRAMES`` frames the filter accepted (z (m,) um, speed rad/s): what
+    a stale ambiguous grid is rebuilt from."""
 
 
 @dataclass(frozen=True)
@@ -292,14 +309,18 @@ class Pipeline:
                 shown = (state.x, state.P)
                 if result.info is not None:
                     updated = result.info.updated
+                    recent = node.recent
+                    if updated:
+                        recent = (*recent, (z, float(onex.speed_rad_s)))[-AMBIGUITY_REBUILD_FRAMES:]
                     try:
-                        ambiguity, state = self._follow_ambiguity(node.ambiguity, state, result, z, onex.speed_rad_s)
+                        ambiguity, state = self._follow_ambiguity(node.ambiguity, state, result, z, onex.speed_rad_s,
+                                                                  recent)
                     except (np.linalg.LinAlgError, FloatingPointError) as err:
                         log.warning("node %d seq %d: ambiguity grid failed (%s); kept", rec.node, item.seq, err)
                         c.filter_errors += 1
                         flags.append("filter_error")
                         ambiguity = node.ambiguity
-                    node, shown = node._replace(ambiguity=ambiguity), (state.x, state.P)
+                    node, shown = node._replace(ambiguity=ambiguity, recent=recent), (state.x, state.P)
                     # once acquired, a node stays acquired: outliers after a step change are flagged as such
                     settled = streak >= self.settings.settle_frames
                     streak = streak + 1 if updated else (streak if settled else 0)
@@ -356,32 +377,51 @@ class Pipeline:
         if grid.frames < self.acquire_frames:
             return node._replace(grid=grid), shown, amb
         x0, P0 = mixture_moments(mix, basin=True)
-        return node._replace(filter=start_state(x0, P0, grid.speeds, self.model, self.cfg), grid=None,
-                             ambiguity=amb), shown, amb
+        state = start_state(x0, P0, grid.speeds, self.model, self.cfg)
+        amb = None if amb is None else amb._replace(anchor=(state.x, state.P))
+        return node._replace(filter=state, grid=None, ambiguity=amb), shown, amb
 
     def _follow_ambiguity(self, amb: Ambiguity | None, state: FilterState, result: TrackResult,
-                          z: np.ndarray, speed: float) -> tuple[Ambiguity | None, FilterState]:
+                          z: np.ndarray, speed: float,
+                          recent: tuple[tuple[np.ndarray, float], ...]) -> tuple[Ambiguity | None, FilterState]:
         """(ambiguity kept, filter state) after a filter step.
 
-        A mode check's grid replaces the one kept; an accepted frame at a new speed is added to
-        the one kept. When a kept grid resolves (mass outside its basin <= the threshold), the
-        filter is restarted from that basin unless it already lies in it.
+        A mode check's grid replaces the one kept. After an accepted frame: when the filter has moved
+        out of where it was when the kept grid last took a frame (its ``anchor``: chi-square 0.999 of
+        the two covariances), the state has changed since the grid's frames (a growing imbalance at
+        one speed), and the grid is rebuilt from the node's ``recent`` accepted frames; otherwise a
+        frame at a new speed is added to it. Why: the grid is a static model's posterior; kept as it
+        was, at one steady speed it showed the first fix's magnitude for as long as the speed stayed,
+        and the alarm never rose (``growth`` scenario: 1 / 10 of the true magnitude at the end). When
+        the grid resolves (mass outside its basin <= the threshold), the filter is restarted from that
+        basin unless it already lies in it.
         """
         if result.grid is not None:
-            return self._ambiguity(result.grid, (float(speed),))[0], state
+            new = self._ambiguity(result.grid, (float(speed),))[0]
+            return (None if new is None else new._replace(anchor=(state.x, state.P))), state
         if amb is None or not result.info.updated:
             return amb, state
-        if np.min(np.abs(np.asarray(amb.speeds) - speed)) <= AMBIGUITY_SPEED_STEP * speed:
+        if amb.anchor is not None and self._moved(state, amb.anchor):
+            speeds = tuple(w for _, w in recent)
+            grid = grid_steps(None, np.stack([z_j for z_j, _ in recent]), speeds, self.model, self.grid,
+                              self.cfg.sensor_var)
+        elif np.min(np.abs(np.asarray(amb.speeds) - speed)) <= AMBIGUITY_SPEED_STEP * speed:
             return amb, state
-        grid = grid_step(amb.grid, z, speed, self.model, self.grid, self.cfg.sensor_var)
-        new, mix = self._ambiguity(grid, (*amb.speeds, float(speed)))
+        else:
+            grid = grid_step(amb.grid, z, speed, self.model, self.grid, self.cfg.sensor_var)
+            speeds = (*amb.speeds, float(speed))
+        new, mix = self._ambiguity(grid, speeds)
         if new is not None:
-            return new, state
+            return new._replace(anchor=(state.x, state.P)), state
         x0, P0 = mixture_moments(mix, basin=True)
-        d = x0 - state.x
-        if float(d @ np.linalg.solve(state.P + P0, d)) > chi2_ppf(0.999, self.model.n):
+        if self._moved(state, (x0, P0)):
             state = start_state(x0, P0, grid.speeds, self.model, self.cfg, state.k)
         return None, state
+
+    def _moved(self, state: FilterState, ref: tuple[np.ndarray, np.ndarray]) -> bool:
+        """Whether the filter's mean lies outside the chi-square 0.999 ellipse of (its P + ref's) around ref's mean."""
+        d = state.x - ref[0]
+        return float(d @ np.linalg.solve(state.P + ref[1], d)) > chi2_ppf(0.999, self.model.n)
 
     def _track(self, rec, item, state, z, speed, predict_only, flags):
         """The EKF step, with numerical trouble turned into a flag."""
