@@ -392,7 +392,7 @@ class Pipeline:
         one speed), and the grid is rebuilt from the node's ``recent`` accepted frames; otherwise a
         frame at a new speed is added to it. Why: the grid is a static model's posterior; kept as it
         was, at one steady speed it showed the first fix's magnitude for as long as the speed stayed,
-        and the alarm never rose (``growth`` scenario: 1 / 10 of the true magnitude at the end). When
+        and the alarm never rose (``growth`` scenario: 1/13 of the true magnitude at the end). When
         the grid resolves (mass outside its basin <= the threshold), the filter is restarted from that
         basin unless it already lies in it.
         """
