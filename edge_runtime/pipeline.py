@@ -14,7 +14,8 @@ running mean of past updates). One filter per node.
 A node's first ``acquire_frames`` diagnosed frames are scored on a grid of the state domain
 (acquire.py: from the broad prior one frame of 1X amplitudes can fit more than one state); the
 filter then starts from the grid posterior around its mode (with ``acquire_frames`` = 0 it starts
-from the bundle's prior, and restarts from it during a run of outliers: tracker.py). Until then, and until the filter
+from the bundle's prior, and restarts from it during a run of outliers; with a grid it restarts
+from the grid posterior of the run's frames: tracker.py). Until then, and until the filter
 has accepted ``settle_frames`` updates in a row, records carry ``acquiring`` and the alarm is
 held (once per node: later outliers are flagged as such).
 
@@ -397,7 +398,7 @@ class Pipeline:
         basin unless it already lies in it.
         """
         if result.grid is not None:
-            new = self._ambiguity(result.grid, (float(speed),))[0]
+            new = self._ambiguity(result.grid, result.grid.speeds)[0]
             return (None if new is None else new._replace(anchor=(state.x, state.P))), state
         if amb is None or not result.info.updated:
             return amb, state
@@ -429,7 +430,7 @@ class Pipeline:
         t_f = time.perf_counter()
         try:
             state, result = track(state, z, speed, self.model, self.cfg, predict_only=predict_only,
-                                  restart=self.restart)
+                                  restart=self.restart, grid_restart=self.acquire_frames > 0)
         except (np.linalg.LinAlgError, FloatingPointError) as err:
             # numerical trouble (S not positive definite): keep the state, predict only, say so
             log.warning("node %d seq %d: filter update failed (%s); predict-only", rec.node, item.seq, err)

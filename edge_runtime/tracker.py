@@ -46,6 +46,18 @@ stream the consider term lets the filter know U + delta to about the sensor nois
 44 large weight changes the 20-frame window could not let the new condition's 6 frames through;
 with the restart 4 of 44 (3 of them where the static posterior misses the truth as well) and 62
 instead of 212 gated frames (docs/rig.md, "Real-time tracking").
+
+The same restart for a model with a grid (``track(..., grid_restart=True)``; the pipeline sets it
+when its nodes start from a grid first fix, the compressor bundle's case): a broad prior explains
+the frames after a jump by more than one state (acquire.py), so the rival is started instead from
+the mode check's grid over the run's frames before the current one (``_grid_restart``: the basin
+of its most probable point, handed over as at the first fix), then scored on the current frame.
+The grid goes back in ``TrackResult.grid`` on that frame, whichever hypothesis the race keeps, so
+the pipeline reports an ambiguous grid as after a mode check. Why: the mode check after the run
+waited for the inflated Q to end it: after the demo's step (1e-4 -> 5e-4 kg m) the estimate was
+within 5 % of the new truth 6-7 frames after the step and the alarm rose 6-7 frames after the
+crossing; with the restart 4 and 4 (`step`, seeds 0-5, in-process), and on `segments` the alarm
+1 frame after the crossing instead of 4 (docs/hil.md).
 """
 
 from __future__ import annotations
@@ -182,20 +194,30 @@ def track(
     predict_only: bool = False,
     max_iter: int = MAX_ITER,
     restart: FilterState | None = None,
+    grid_restart: bool = False,
 ) -> tuple[FilterState, TrackResult]:
     """Predict, then (unless ``predict_only`` or z is None) update with z (m,) um at speed rad/s.
 
     The update is the iterated one (ekf.iterated_update, ``max_iter`` 1: the plain EKF update).
     ``restart``: the state a re-acquisition during a run of outliers starts from (module docstring;
     the pipeline passes the bundle's prior for a bundle without a grid first fix); None: none.
+    ``grid_restart`` (with ``restart`` None): the re-acquisition starts from the grid posterior of the
+    run's frames instead (module docstring).
     """
     rival = state.rival
     main, result = _track_one(state._replace(rival=None, rival_llr=0.0, rival_frames=0), z, speed_rad_s, model,
                               cfg, predict_only, max_iter)
     if rival is None:
-        if restart is None or result.info is None or result.info.updated or len(main.pending) < RESTART_RUN:
+        if ((restart is None and not grid_restart) or result.info is None or result.info.updated
+                or len(main.pending) < RESTART_RUN):
             return main, result
-        rival, r_result = _restart(restart, main.pending[-RESTART_FRAMES:], main.k, model, cfg, max_iter)
+        if restart is not None:
+            rival, r_result = _restart(restart, main.pending[-RESTART_FRAMES:], main.k, model, cfg, max_iter)
+        else:
+            rival, r_result, gs = _grid_restart(main.pending[-MODE_CHECK_FRAMES:], main.k, model, cfg, max_iter)
+            # the pipeline measures the grid's ambiguity whichever hypothesis this frame keeps
+            result = result._replace(grid=gs)
+            r_result = None if r_result is None else r_result._replace(grid=gs)
         if rival is None:
             return main, result
         return _race(main, result, rival, r_result, 0.0, 0, model)
@@ -242,6 +264,21 @@ def _restart(restart: FilterState, frames: tuple[tuple[np.ndarray, float], ...],
     if not r.info.updated:
         return None, None
     return rival, r._replace(iterations=iters)
+
+
+def _grid_restart(frames: tuple[tuple[np.ndarray, float], ...], k: int, model: SurrogateModel, cfg: FilterConfig,
+                  max_iter: int) -> tuple[FilterState | None, TrackResult | None, GridState]:
+    """The rival of a run of outliers for a model with a grid: started from the grid posterior of the run's
+    frames before the current one (the mode check's grid, during the run), then updated on the current
+    frame, whose result is the race's first score; (None, None, grid) when it gates that frame."""
+    head, (z, w) = frames[:-1], frames[-1]
+    gs = grid_steps(None, np.stack([f[0] for f in head]), [f[1] for f in head], model, _grid(model), cfg.sensor_var)
+    x0, P0 = grid_moments(gs, _grid(model), basin=True)
+    rival = start_state(x0, P0, gs.speeds, model, cfg, k - 1)
+    new, r = _track_one(rival, z, w, model, cfg, False, max_iter)
+    if not r.info.updated:
+        return None, None, gs
+    return new, r._replace(iterations=r.iterations + len(head)), gs
 
 
 def _track_one(state: FilterState, z, speed_rad_s: float, model: SurrogateModel, cfg: FilterConfig,
