@@ -7,7 +7,6 @@ it 4 and 4.
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 from edge_runtime.bundle import load_bundle
