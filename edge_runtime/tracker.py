@@ -48,7 +48,7 @@ with the restart 4 of 44 (3 of them where the static posterior misses the truth 
 instead of 212 gated frames (docs/rig.md, "Real-time tracking").
 
 The same restart for a model with a grid (``track(..., grid_restart=True)``; the pipeline sets it
-when its nodes start from a grid first fix, the compressor bundle's case): a broad prior explains
+when its nodes start from a grid first fix, the default bundle's case): a broad prior explains
 the frames after a jump by more than one state (acquire.py), so the rival is started instead from
 the mode check's grid over the run's frames before the current one (``_grid_restart``: the basin
 of its most probable point, handed over as at the first fix), then scored on the current frame.
