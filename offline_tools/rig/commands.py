@@ -170,16 +170,33 @@ def add_bench_args(b: argparse.ArgumentParser) -> None:
                    "with the same settings, else computed and written there")
 
 
-def _bayes_scores(posts, u_true) -> dict:
-    from .scoring import score
+def _cross_validate(args: argparse.Namespace, rec, labelled: list[str], folds: list[list[str]],
+                    rng: np.random.Generator) -> dict:
+    """The cv variant: per outer fold, the candidate selected by an inner CV on its training conditions alone
+    (model_selection.select_candidate), and every candidate's posteriors of the fold's test conditions
+    (reported, not used to choose); the affine model's plain least-squares estimates as the reference."""
+    from .estimators import diagnose_conditions, least_squares_estimates
+    from .icm import CALIBRATION_CONDITIONS
+    from .model_selection import CANDIDATES, fit_candidate, select_candidate
 
-    est = np.array([p.mean for p in posts])
-    return score(
-        u_true,
-        est,
-        np.array([p.p_loaded for p in posts]),
-        np.array([p.covers(u) for p, u in zip(posts, u_true, strict=True)]),
-    )
+    cand_posts: dict = {c.name: {} for c in CANDIDATES}
+    posts, ls, per_fold = {}, {}, []
+    for k, f in enumerate(folds):
+        train = [c for c in labelled if c not in f]
+        best, inner = select_candidate(rec, train, np.random.default_rng([args.rig_seed, 18, k]), rng)
+        test = [c for c in f if c not in CALIBRATION_CONDITIONS]
+        for cand in CANDIDATES:
+            model = fit_candidate(rec, train, cand)
+            cand_posts[cand.name].update(zip(test, diagnose_conditions(model, rec, test, rng), strict=True))
+            if cand == best:
+                ls.update(zip(test, least_squares_estimates(model, rec, test), strict=True))
+                posts.update((c, cand_posts[cand.name][c]) for c in test)
+                per_fold.append({"selected": best.name, "tau_gmm": model.prior.tau_gmm,
+                                 "tau_slope": model.prior.tau_slope, "sigma_d_um": model.sigma_d_um,
+                                 "inner_mae_coverage_crosstalk": {n: [v["mae_gmm"], v["coverage_95"],
+                                                                      v["crosstalk_gmm"]] for n, v in inner.items()}})
+    return {"posts": posts, "least_squares": ls, "folds": per_fold, "candidate_posts": cand_posts,
+            "candidates": {c.name: c for c in CANDIDATES}}
 
 
 def _bootstrap_vs_icm(u_true, u_icm, est, call, rng: np.random.Generator) -> dict:
@@ -212,9 +229,10 @@ def run_bench(args: argparse.Namespace) -> int:
     """`offline-tools bench rig`."""
     from .calibration import dwell_speeds
     from .dataset import SPEEDS, extrapolation_split, grouped_folds, load_rig_data
-    from .estimators import affine_influence, diagnose_conditions, least_squares_estimates, physics_influence
+    from .estimators import diagnose_conditions, least_squares_estimates, physics_influence
     from .forward import THETA_NAMES, RigForward
     from .icm import CALIBRATION_CONDITIONS, fit_icm, icm_estimates
+    from .model_selection import PRIORS, fit_candidate, posterior_scores, select_candidate
     from .scoring import (
         r2pred,
         score,
@@ -233,40 +251,40 @@ def run_bench(args: argparse.Namespace) -> int:
 
     fw = RigForward(dwell_speeds(rec))
     cal = _stage2(args, fw, rec, rng)
-    primary_model = [
-        physics_influence(fw.influence(theta)[0], rec, tau, sd)
-        for theta, tau, sd in cal.parameter_draws(args.rig_draws)
-    ]
+    # primary: the two-component prior and posterior mean; the a-priori scale-mixture prior with the median rule
+    # is scored beside it (docs/rig/cv_selection_protocol.md, amendment 1)
+    draws = cal.parameter_draws(args.rig_draws)
+    primary_model = [physics_influence(fw.influence(theta)[0], rec, tau, sd) for theta, tau, sd in draws]
     post_p = diagnose_conditions(primary_model, rec, scored, rng)
-    s_p = _bayes_scores(post_p, u_true)
+    s_p = posterior_scores(post_p, u_true)
     log(f"primary: {s_p}")
 
     folds = grouped_folds(labelled, 5, rng)
-    post_cv: dict = {}
-    ls_cv: dict = {}
-    fold_tau = []
-    for f in folds:
-        model = affine_influence(rec, [c for c in labelled if c not in f])
-        fold_tau.append(model.prior.tau_gmm)
-        test = [c for c in f if c not in CALIBRATION_CONDITIONS]
-        post_cv.update(zip(test, diagnose_conditions(model, rec, test, rng), strict=True))
-        ls_cv.update(zip(test, least_squares_estimates(model, rec, test), strict=True))
-    posts = [post_cv[c] for c in scored]
-    s_cv = _bayes_scores(posts, u_true)
-    s_ls = score(u_true, np.array([ls_cv[c] for c in scored]))
-    log(f"cv: {s_cv}")
+    cv = _cross_validate(args, rec, labelled, folds, rng)
+    posts = [cv["posts"][c] for c in scored]
+    s_cv = posterior_scores(posts, u_true)
+    s_ls = score(u_true, np.array([cv["least_squares"][c] for c in scored]))
+    log(f"cv ({[f['selected'] for f in cv['folds']]}): {s_cv}")
     train, test = extrapolation_split(rec, labelled)
     test = [c for c in test if c not in CALIBRATION_CONDITIONS]
-    x_model = affine_influence(rec, train)
-    post_x = diagnose_conditions(x_model, rec, test, rng)
     u_x = rec.condition_unbalance(test)
-    r2_cv = r2pred(u_x, np.array([p.mean for p in post_x]))
-    r2_ls = r2pred(u_x, least_squares_estimates(x_model, rec, test))
+    x_sel, _ = select_candidate(rec, train, np.random.default_rng([args.rig_seed, 18, len(folds)]), rng)
+    x_r2, r2_ls = {}, None
+    for name, cand in cv["candidates"].items():
+        x_model = fit_candidate(rec, train, cand)
+        x_r2[name] = r2pred(u_x, np.array([p.estimate for p in diagnose_conditions(x_model, rec, test, rng)]))
+        r2_ls = r2pred(u_x, least_squares_estimates(x_model, rec, test))  # the same A, m for every candidate
+    r2_cv = x_r2[x_sel.name]
     r2_icm = r2pred(u_x, icm_estimates(icm, rec, test))
+    cand_scores = {name: {**posterior_scores([cv["candidate_posts"][name][c] for c in scored], u_true),
+                          "extrapolating_r2pred": x_r2[name]} for name in cv["candidates"]}
+    alt_prior = {**PRIORS["logscale"], "point": "median"}
+    alt_model = [physics_influence(fw.influence(theta)[0], rec, tau, sd, **alt_prior) for theta, tau, sd in draws]
+    s_p_alt = posterior_scores(diagnose_conditions(alt_model, rec, scored, rng), u_true)
 
     boot = {}
     for name, ps in (("primary", post_p), ("cv", posts)):
-        est = np.array([p.mean for p in ps])
+        est = np.array([p.estimate for p in ps])
         call = np.array([p.p_loaded for p in ps]) >= 0.5
         boot[name] = _bootstrap_vs_icm(u_true, u_icm, est, call, rng)
 
@@ -280,9 +298,18 @@ def run_bench(args: argparse.Namespace) -> int:
         "icm_roc_auc": s_icm["roc_auc"],
         "icm_extrapolating_r2pred": r2_icm,
         "primary": s_p,
+        "primary_logscale_median": s_p_alt,
         "cv": s_cv,
         "cv_extrapolating_r2pred": r2_cv,
-        "cv_fold_tau_gmm": fold_tau,
+        "cv_fold_tau_gmm": [f["tau_gmm"] for f in cv["folds"]],
+        "cv_selection": {
+            "rule": "inner grouped 5-fold CV on the training conditions: lowest MAE with coverage >= 0.90 and "
+                    "cross-talk <= 6 g mm (docs/rig/cv_selection_protocol.md)",
+            "folds": cv["folds"],
+            "extrapolating_selected": x_sel.name,
+            "deploy_selected": None,
+            "candidates": cand_scores,
+        },
         "cv_affine_least_squares": {**s_ls, "extrapolating_r2pred": r2_ls},
         "bootstrap_95": boot,
         "calibration": {
@@ -307,8 +334,10 @@ def run_bench(args: argparse.Namespace) -> int:
         "commit": commit,
     }
     if args.blind_out:
-        deploy = affine_influence(rec, labelled)
+        d_sel, _ = select_candidate(rec, labelled, np.random.default_rng([args.rig_seed, 18, len(folds) + 1]), rng)
+        deploy = fit_candidate(rec, labelled, d_sel)
         out["cv_tau_gmm_all_labelled"] = deploy.prior.tau_gmm
+        out["cv_selection"]["deploy_selected"] = d_sel.name
         blind = rec.conditions(labelled=False)
         _write_blind(Path(args.blind_out), blind, diagnose_conditions(deploy, rec, blind, rng), commit)
     if not args.rig_no_edge:
@@ -405,7 +434,7 @@ def _write_blind(path: Path, conditions: list[str], posts, commit: str) -> None:
         for c, p in zip(conditions, posts, strict=True):
             iv = p.magnitude_interval()
             for d in range(2):
-                m = p.mean[d]
+                m = p.estimate[d]
                 w.writerow(
                     [
                         c,

@@ -8,31 +8,44 @@ in where the influence matrices A_s, the baseline m_s and the discrepancy come f
   response-space discrepancy sigma_d is shared by the repeats at one speed.
 - cv (`affine_influence`): per speed, an affine least-squares fit y = m_s + A_s U over all records
   of the training conditions (the data-driven estimators' information); tau by moments of the
-  training conditions' residual offsets in unbalance units (minus the sensor-noise share).
+  training conditions' residual offsets in unbalance units (minus the sensor-noise share); optionally
+  growing with the disk's unbalance and with a response-space term (`DISCREPANCIES`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.optimize import nnls
 
 from .calibration import same_speed_block, sensor_noise_um
 from .dataset import SPEEDS, RigRecords
+from .drift import OffsetDrift, condition_time_h, fit_drift
 from .posterior import Posterior, PriorSettings, condition_posterior
 
-__all__ = ["InfluenceModel", "physics_influence", "affine_influence", "diagnose_conditions", "least_squares_estimates"]
+__all__ = [
+    "DISCREPANCIES",
+    "InfluenceModel",
+    "physics_influence",
+    "affine_influence",
+    "diagnose_conditions",
+    "least_squares_estimates",
+    "tail_classes",
+]
 
 
 @dataclass(frozen=True)
 class InfluenceModel:
     """A: {speed: (4, 2) complex um per g mm}; m: {speed: (4,) complex um}; prior settings;
-    sigma_d_um: response-space discrepancy shared by a condition's repeats at one speed (0: none)."""
+    sigma_d_um: response-space discrepancy shared by a condition's repeats at one speed (0: none); drift: the
+    discrepancy's drift in campaign time (None: none), whose prediction shifts each condition's offset."""
 
     A: dict
     m: dict
     prior: PriorSettings
     sigma_d_um: float = 0.0
+    drift: OffsetDrift | None = None
 
 
 def physics_influence(H: np.ndarray, rec: RigRecords, tau_gmm: float, sigma_d_um: float, **prior) -> InfluenceModel:
@@ -47,27 +60,88 @@ def physics_influence(H: np.ndarray, rec: RigRecords, tau_gmm: float, sigma_d_um
     )
 
 
-def affine_influence(rec: RigRecords, train: list[str], **prior) -> InfluenceModel:
-    """Data-driven: per-speed affine least squares on the training conditions' records."""
-    A, m, offsets = {}, {}, []
-    u_of = dict(zip(train, rec.condition_unbalance(train), strict=True))
+DISCREPANCIES = ("const", "slope", "const+d", "slope+d", "tails", "slope+tails", "drift")
+"""Discrepancy forms of the affine model: delta's sd constant or growing with the disk's unbalance, with or
+without a response-space term d per speed, heavy-tailed (a two-class scale mixture per condition), or a
+drift in campaign time (drift.py) (docs/rig/cv_selection_protocol.md)."""
+
+
+def affine_influence(
+    rec: RigRecords, train: list[str], discrepancy: str = "const", prior: dict | None = None
+) -> InfluenceModel:
+    """Data-driven: per-speed affine least squares on the training conditions' records, the discrepancy
+    (form `discrepancy`, DISCREPANCIES) by moments of their residuals; prior: further PriorSettings fields
+    (prior scales, weights, point rule)."""
+    if discrepancy not in DISCREPANCIES:
+        raise ValueError(f"discrepancy must be one of {DISCREPANCIES}, got {discrepancy!r}")
+    A, m = {}, {}
+    u_true = rec.condition_unbalance(train)  # (C, 2) complex g mm
+    u_of = dict(zip(train, u_true, strict=True))
     for s in SPEEDS:
         rows = np.concatenate([rec.rows(c, s) for c in train])
         X = np.column_stack([np.ones(rows.size), np.array([u_of[str(rec.condition[r])] for r in rows])])
         coef, *_ = np.linalg.lstsq(X, rec.x1[rows], rcond=None)  # (3, 4)
         m[s], A[s] = coef[0], coef[1:].T
-    # residual offsets per condition in unbalance units (both speeds stacked), by least squares through A
+    # residual of each training condition's 3-repeat means (both speeds stacked, (8,) complex um): its part in
+    # A's span as an offset in unbalance units (least squares through G), the rest outside it
     G = np.concatenate([A[s] for s in SPEEDS])
     sigma_e = sensor_noise_um(rec, train)
-    for c in train:
-        r = np.concatenate([rec.mean_x1(c, s) - m[s] - A[s] @ u_of[c] for s in SPEEDS])
-        d, *_ = np.linalg.lstsq(G, r, rcond=None)
-        offsets.append(d)
-    # noise in a least-squares offset from 3-repeat means: E|d_k|^2 = sigma_e^2 / 3 [(G^H G)^-1]_kk, and
-    # trace (G^H G)^-1 = sum 1 / s_i^2 over G's singular values; per disk, the mean of the two
-    noise_share = sigma_e**2 / 3 * float(np.sum(np.linalg.svd(G, compute_uv=False) ** -2.0)) / 2
-    tau2 = max(float(np.mean(np.abs(np.array(offsets)) ** 2)) - noise_share, 1e-6)
-    return InfluenceModel(A, m, PriorSettings(sigma_e_um=sigma_e, tau_gmm=float(np.sqrt(tau2)), **prior))
+    res = np.array([np.concatenate([rec.mean_x1(c, s) - m[s] - A[s] @ u_of[c] for s in SPEEDS]) for c in train])
+    offsets = np.linalg.lstsq(G, res.T, rcond=None)[0].T  # (C, 2) complex g mm
+    outside = res - offsets @ G.T
+    # the noise in the 3-repeat means, sigma_e^2 / 3 per complex channel, plus d's sigma_d^2 where modelled;
+    # outside A's span it has 8 - 2 complex dimensions, inside it E|offset_k|^2 = v [(G^H G)^-1]_kk
+    sigma_d = 0.0
+    if discrepancy.endswith("+d"):
+        sigma_d = np.sqrt(max(float(np.mean(np.sum(np.abs(outside) ** 2, axis=1))) / 6 - sigma_e**2 / 3, 0.0))
+    gram_inv = np.linalg.inv(G.conj().T @ G).diagonal().real  # (2,): 2 x 2, so the explicit inverse is harmless
+    noise_share = (sigma_e**2 / 3 + sigma_d**2) * gram_inv  # (2,) g mm^2 per disk
+    excess = np.abs(offsets) ** 2 - noise_share  # (C, 2) g mm^2
+    tau_slope, tails, bulk = 0.0, {}, np.ones(len(train))
+    if discrepancy.endswith("tails"):
+        # the outlier class first (with the noise share alone besides tau_j^2), so that it does not set the rest
+        eps, tau2, tau_o2, bulk = tail_classes(np.abs(offsets) ** 2, np.broadcast_to(noise_share, offsets.shape))
+        tails = {"p_out": eps, "tau_out_gmm": float(np.sqrt(tau_o2))}
+    if discrepancy.startswith("slope"):
+        # E excess = tau0^2 + b^2 |U|^2 per disk-point, both coefficients >= 0 (weighted by the bulk class)
+        w = np.sqrt(np.repeat(bulk, 2))
+        X = np.column_stack([np.ones(excess.size), np.abs(u_true).ravel() ** 2])
+        (t0, b2), _ = nnls(X * w[:, None], excess.ravel() * w)
+        tau2, tau_slope = max(t0, 1e-6), float(np.sqrt(b2))
+    elif not tails:
+        # (as before: the mean over disks of the noise share, identical in the mean over disk-points)
+        tau2 = max(float(np.mean(excess)), 1e-6)
+    drift = None
+    if discrepancy == "drift":
+        drift = fit_drift(np.array([condition_time_h(rec, c) for c in train]), offsets, noise_share)
+        tau2 = drift.tau_w**2  # the white part; diagnose_conditions adds the drift's predictive variance
+    settings = PriorSettings(sigma_e_um=sigma_e, tau_gmm=float(np.sqrt(tau2)), tau_slope=tau_slope, **tails,
+                             **(prior or {}))
+    return InfluenceModel(A, m, settings, float(sigma_d), drift)
+
+
+def tail_classes(d2: np.ndarray, known: np.ndarray, iterations: int = 300) -> tuple[float, float, float, np.ndarray]:
+    """EM for a two-class scale mixture of the conditions' offsets: offset_ck ~ CN(0, tau_j^2 + known_ck) for
+    the condition's class j (bulk b with probability 1 - eps, outlier o with eps). d2, known: (C, 2) g mm^2,
+    the squared offsets and their variance besides tau_j^2. Returns (eps, tau_b^2, tau_o^2, (C,) each
+    condition's probability of the bulk class), tau_o >= tau_b; tau_j^2 by the responsibility-weighted moment
+    step (exact where `known` is constant)."""
+    d2, known = np.asarray(d2, dtype=float), np.asarray(known, dtype=float)
+    if d2.shape != known.shape or d2.ndim != 2 or d2.shape[0] < 2:
+        raise ValueError(f"tail_classes needs (C >= 2, K) squared offsets and variances, got {d2.shape}, {known.shape}")
+    floor = 1e-2
+    t = np.maximum(np.array([np.median(d2 - known), np.mean(d2 - known) * 4]), floor)  # (bulk, outlier) start
+    eps = 0.1
+    for _ in range(iterations):
+        v = t[None, None, :] + known[:, :, None]  # (C, K, 2)
+        ll = np.sum(-np.log(np.pi * v) - d2[:, :, None] / v, axis=1) + np.log([1 - eps, eps])[None, :]  # (C, 2)
+        r = np.exp(ll - ll.max(axis=1, keepdims=True))
+        r /= r.sum(axis=1, keepdims=True)
+        eps = float(np.clip(r[:, 1].mean(), 1e-3, 0.5))
+        t = np.maximum((r.T @ np.sum(d2 - known, axis=1)) / (d2.shape[1] * r.sum(axis=0) + 1e-12), floor)
+    if t[1] < t[0]:
+        t, eps, r = t[::-1], 1 - eps, r[:, ::-1]
+    return eps, float(t[0]), float(t[1]), r[:, 0]
 
 
 def diagnose_conditions(
@@ -89,11 +163,16 @@ def diagnose_conditions(
         idx = rec.rows(c)
         design = np.stack([model.A[s] for s in rec.speed[idx]])
         offset = np.stack([model.m[s] for s in rec.speed[idx]])
+        prior = model.prior
+        if model.drift is not None:  # the drift's prediction at the condition's time: a known offset and its variance
+            mu, v = model.drift.predict(condition_time_h(rec, c))
+            offset = offset + design @ mu
+            prior = replace(prior, tau_gmm=float(np.sqrt(np.mean(v) + model.drift.tau_w**2)))
         extra = None
         if model.sigma_d_um > 0:
             s_idx = np.array([SPEEDS.index(s) for s in rec.speed[idx]])
             extra = 0.5 * model.sigma_d_um**2 * same_speed_block(s_idx, design.shape[1])
-        out.append(condition_posterior(rec.x1[idx], design, offset, model.prior, rng, n_draws, extra_cov=extra))
+        out.append(condition_posterior(rec.x1[idx], design, offset, prior, rng, n_draws, extra_cov=extra))
     return out
 
 
