@@ -2,7 +2,9 @@
 
 `bench rig` runs, in order: the ICM comparator on the 82 scored conditions; the stage-2 DRAM
 calibration of the physics model on BASE + A007 + A015; the primary estimator from it; the grouped
-5-fold cross-validated data-driven variant; the magnitude-extrapolating split; cluster-bootstrap
+5-fold cross-validated data-driven variant (per fold, the candidate model chosen by an inner CV on the
+training folds alone, model_selection.py, and every candidate's scores beside it); the
+magnitude-extrapolating split (the same selection on its training set); cluster-bootstrap
 intervals of the differences to the ICM; (with --blind-out) the blind predictions of the
 deployable model fitted on all labelled conditions; and stage 3 (stage3.py, the `edge` object): the
 rig bundle from this run's stage 2, `edge-diag` on replays of every scored and blind condition against
@@ -170,6 +172,11 @@ def add_bench_args(b: argparse.ArgumentParser) -> None:
                    "with the same settings, else computed and written there")
 
 
+def _compact(inner: dict) -> dict:
+    """{candidate: [inner MAE g mm, coverage, cross-talk g mm]} of an inner cross-validation's table."""
+    return {n: [v["mae_gmm"], v["coverage_95"], v["crosstalk_gmm"]] for n, v in inner.items()}
+
+
 def _cross_validate(args: argparse.Namespace, rec, labelled: list[str], folds: list[list[str]],
                     rng: np.random.Generator) -> dict:
     """The cv variant: per outer fold, the candidate selected by an inner CV on its training conditions alone
@@ -193,8 +200,7 @@ def _cross_validate(args: argparse.Namespace, rec, labelled: list[str], folds: l
                 posts.update((c, cand_posts[cand.name][c]) for c in test)
                 per_fold.append({"selected": best.name, "tau_gmm": model.prior.tau_gmm,
                                  "tau_slope": model.prior.tau_slope, "sigma_d_um": model.sigma_d_um,
-                                 "inner_mae_coverage_crosstalk": {n: [v["mae_gmm"], v["coverage_95"],
-                                                                      v["crosstalk_gmm"]] for n, v in inner.items()}})
+                                 "inner_mae_coverage_crosstalk": _compact(inner)})
     return {"posts": posts, "least_squares": ls, "folds": per_fold, "candidate_posts": cand_posts,
             "candidates": {c.name: c for c in CANDIDATES}}
 
@@ -268,7 +274,7 @@ def run_bench(args: argparse.Namespace) -> int:
     train, test = extrapolation_split(rec, labelled)
     test = [c for c in test if c not in CALIBRATION_CONDITIONS]
     u_x = rec.condition_unbalance(test)
-    x_sel, _ = select_candidate(rec, train, np.random.default_rng([args.rig_seed, 18, len(folds)]), rng)
+    x_sel, x_inner = select_candidate(rec, train, np.random.default_rng([args.rig_seed, 18, len(folds)]), rng)
     x_r2, r2_ls = {}, None
     for name, cand in cv["candidates"].items():
         x_model = fit_candidate(rec, train, cand)
@@ -307,7 +313,9 @@ def run_bench(args: argparse.Namespace) -> int:
                     "cross-talk <= 6 g mm (docs/rig/cv_selection_protocol.md)",
             "folds": cv["folds"],
             "extrapolating_selected": x_sel.name,
+            "extrapolating_inner_mae_coverage_crosstalk": _compact(x_inner),
             "deploy_selected": None,
+            "deploy_inner_mae_coverage_crosstalk": None,
             "candidates": cand_scores,
         },
         "cv_affine_least_squares": {**s_ls, "extrapolating_r2pred": r2_ls},
@@ -334,7 +342,9 @@ def run_bench(args: argparse.Namespace) -> int:
         "commit": commit,
     }
     if args.blind_out:
-        d_sel, _ = select_candidate(rec, labelled, np.random.default_rng([args.rig_seed, 18, len(folds) + 1]), rng)
+        d_sel, d_inner = select_candidate(rec, labelled, np.random.default_rng([args.rig_seed, 18, len(folds) + 1]),
+                                          rng)
+        out["cv_selection"]["deploy_inner_mae_coverage_crosstalk"] = _compact(d_inner)
         deploy = fit_candidate(rec, labelled, d_sel)
         out["cv_tau_gmm_all_labelled"] = deploy.prior.tau_gmm
         out["cv_selection"]["deploy_selected"] = d_sel.name

@@ -130,6 +130,9 @@ def test_bench_rig_prints_the_issue_keys_and_writes_blind_predictions(tmp_path, 
     for variant in ("primary", "cv"):
         assert {"mae_gmm", "crosstalk_gmm", "localisation", "phase_err_deg_hi", "coverage_95"} <= set(out[variant])
     assert out["n_conditions"] == len(conds) + len(extra) - 3
+    sel = out["cv_selection"]  # the inner-CV choice per fold, among the candidates all scored beside it
+    assert len(sel["folds"]) == 5 and all(f["selected"] in sel["candidates"] for f in sel["folds"])
+    assert sel["deploy_selected"] in sel["candidates"] and "mae_gmm" in out["primary_logscale_median"]
     edge = out["edge"]  # stage 3: edge-diag on the replays, against the static posterior, and the stream
     assert edge["edge_diag"]["diagnosed"] == 6 * (out["n_conditions"] + 2) and edge["agreement_scored"]["conditions"]
     assert {"mae_gmm", "crosstalk_gmm", "coverage_95"} <= set(edge["scored"]) and "bootstrap_95" in edge
