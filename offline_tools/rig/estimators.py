@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.linalg import solve_triangular
 from scipy.optimize import nnls
 
 from .calibration import same_speed_block, sensor_noise_um
@@ -94,7 +95,9 @@ def affine_influence(
     sigma_d = 0.0
     if discrepancy.endswith("+d"):
         sigma_d = np.sqrt(max(float(np.mean(np.sum(np.abs(outside) ** 2, axis=1))) / 6 - sigma_e**2 / 3, 0.0))
-    gram_inv = np.linalg.inv(G.conj().T @ G).diagonal().real  # (2,): 2 x 2, so the explicit inverse is harmless
+    # diag (G^H G)^-1 = row norms^2 of R^-1 for G = Q R (a triangular solve, no explicit inverse)
+    r_inv = solve_triangular(np.linalg.qr(G, mode="r"), np.eye(2))
+    gram_inv = np.sum(np.abs(r_inv) ** 2, axis=1)  # (2,) (g mm / um)^2
     noise_share = (sigma_e**2 / 3 + sigma_d**2) * gram_inv  # (2,) g mm^2 per disk
     excess = np.abs(offsets) ** 2 - noise_share  # (C, 2) g mm^2
     tau_slope, tails, bulk = 0.0, {}, np.ones(len(train))
