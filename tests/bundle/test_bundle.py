@@ -5,8 +5,6 @@ from __future__ import annotations
 import copy
 import json
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -70,27 +68,7 @@ def bundle_dir(tmp_path_factory):
     return out, m, X
 
 
-_ISOLATED = """
-import sys, json, importlib.abc
-class Block(importlib.abc.MetaPathFinder):
-    def find_spec(self, name, path, target=None):
-        if name.split('.')[0] in ('torch', 'scipy', 'ross', 'offline_tools'):
-            raise ImportError('blocked: ' + name)
-sys.meta_path.insert(0, Block())
-import numpy as np
-from edge_runtime.bundle import load_bundle
-"""
-
-
-def _run_isolated(body: str, env: dict | None = None) -> dict:
-    """Run `body` in a fresh Python where torch, scipy, ROSS and offline_tools cannot be imported
-    (numpy and load_bundle are there); returns the JSON of its last stdout line."""
-    r = subprocess.run([sys.executable, "-c", _ISOLATED + body], capture_output=True, text=True, timeout=120, env=env)
-    assert r.returncode == 0, r.stderr
-    return json.loads(r.stdout.strip().splitlines()[-1])
-
-
-def test_bundle_evaluates_in_a_process_without_torch_or_scipy(bundle_dir):
+def test_bundle_evaluates_in_a_process_without_torch_or_scipy(bundle_dir, run_isolated):
     out, model, X = bundle_dir
     code = f"""
 b = load_bundle({str(out)!r})
@@ -98,7 +76,7 @@ X = np.array({X[:5].tolist()!r})
 mean, var, cvar = b.predict(X)
 print(json.dumps({{"mean": mean.tolist(), "var": var.tolist(), "cvar": cvar.tolist()}}))
 """
-    got = _run_isolated(code)
+    got = run_isolated(code)
     tm, tv = model.predict(X[:5])
     np.testing.assert_allclose(got["mean"], tm, rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(got["var"], tv, rtol=1e-4, atol=1e-9)
@@ -238,7 +216,7 @@ def test_bundle_from_the_environment(bundle_dir, monkeypatch, tmp_path):
         load_bundle()
 
 
-def test_committed_default_bundle(solver):
+def test_committed_default_bundle(solver, run_isolated):
     """exported/six_stage_compressor/ loads with no bundle named, in a fresh process where torch,
     scipy, ROSS and offline_tools cannot be imported; it carries a converged BVS calibration, and
     its ensemble reproduces the exact simulator's run-up at the calibration's ground truth to
@@ -253,7 +231,7 @@ print(json.dumps({{"path": str(b.path), "ip": b.config["influential_parameters"]
                   "mean": mean.tolist(), "var": var.tolist(), "cvar": cvar.tolist()}}))
 """
     env = {k: v for k, v in os.environ.items() if k != "EDGE_DIAG_BUNDLE"}
-    got = _run_isolated(code, env)
+    got = run_isolated(code, env)
     assert got["path"].endswith("exported/six_stage_compressor")
     ip = got["ip"]
     assert ip["converged"] and ip["variance_mode"] == "bvs" and ip["rhat_max"] <= 1.01

@@ -142,22 +142,14 @@ def test_segments_and_the_reconvergence_frame():
     assert _first_of_last_run([True, True, False]) is None
 
 
-_ISOLATED = """
-import sys, json, importlib.abc
-class Block(importlib.abc.MetaPathFinder):
-    def find_spec(self, name, path, target=None):
-        if name.split('.')[0] in ('torch', 'scipy', 'ross', 'offline_tools'):
-            raise ImportError('blocked: ' + name)
-sys.meta_path.insert(0, Block())
-import numpy as np
-from edge_runtime.bundle import load_bundle
+_RIG_BUNDLE = """
 b = load_bundle('exported/rk4_rig')
 x = np.zeros((1, len(b.input_names))); x[0, -1] = 110.0
 print(json.dumps({"kind": b.config["surrogate"]["kind"], "mean": b.predict(x)[0].tolist()}))
 """
 
 
-def test_committed_rig_bundle_diagnoses_a_replay_through_edge_diag(tmp_path):
+def test_committed_rig_bundle_diagnoses_a_replay_through_edge_diag(tmp_path, run_isolated):
     """exported/rk4_rig loads where scipy and offline_tools cannot be imported; `offline-tools rig-replay`
     and `edge-diag --bundle exported/rk4_rig --replay FILE` (child processes) diagnose a condition."""
     import subprocess
@@ -165,9 +157,7 @@ def test_committed_rig_bundle_diagnoses_a_replay_through_edge_diag(tmp_path):
 
     from offline_tools.rig.edge_comparison import disk_summary
 
-    r = subprocess.run([sys.executable, "-c", _ISOLATED], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
-    got = json.loads(r.stdout.strip().splitlines()[-1])
+    got = run_isolated(_RIG_BUNDLE)
     assert got["kind"] == "influence_table" and len(got["mean"][0]) == 8
     replay = tmp_path / "a008.wire"
     r = subprocess.run([sys.executable, "-m", "offline_tools.cli", "rig-replay", "--conditions", "A008", "--out",
