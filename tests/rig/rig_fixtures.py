@@ -71,3 +71,14 @@ def write_csv(path: Path, rig, rng: np.random.Generator, blind: int = 1) -> Path
         w.writeheader()
         w.writerows(rows)
     return path
+
+
+def assert_honest(hits: list, p_loaded: list, loaded: list) -> None:
+    """Data drawn from a posterior's own model: its 95 % regions cover 91-99 % of the disk-points, and
+    P(loaded) is honest (among disk-points given P ~ p the share really loaded is ~ p, coarse bins)."""
+    cover = np.mean(hits)
+    assert 0.91 <= cover <= 0.99, cover
+    p, t = np.ravel(p_loaded), np.ravel(loaded)
+    for lo, hi in ((0.0, 0.2), (0.8, 1.0)):
+        sel = (p >= lo) & (p <= hi)
+        assert abs(t[sel].mean() - p[sel].mean()) < 0.12, (lo, hi)

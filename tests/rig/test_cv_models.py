@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from rig_fixtures import assert_honest
 
 from offline_tools.rig.dataset import SPEEDS, RigRecords
 from offline_tools.rig.drift import fit_drift
@@ -65,11 +66,7 @@ def test_scale_mixture_slope_and_tails_posterior_covers_at_the_nominal_rate():
         hits.append(post.covers(u[0]))
         p_called.append(post.p_loaded)
         truth.append(np.abs(u[0]) >= 6)
-    assert 0.91 <= np.mean(hits) <= 0.99, np.mean(hits)
-    p, t = np.ravel(p_called), np.ravel(truth)
-    for lo, hi in ((0.0, 0.2), (0.8, 1.0)):
-        sel = (p >= lo) & (p <= hi)
-        assert abs(t[sel].mean() - p[sel].mean()) < 0.12
+    assert_honest(hits, p_called, truth)
 
 
 def test_median_rule_takes_the_median_magnitude_at_the_means_angle():

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from rig_fixtures import assert_honest
 
 from offline_tools.rig.posterior import PriorSettings, condition_posterior, to_real_design
 
@@ -53,13 +54,7 @@ def test_95_percent_regions_cover_95_percent_when_the_model_is_right():
         hits.append(post.covers(u))
         p_called.append(post.p_loaded)
         truth_loaded.append(np.abs(u) >= 6)
-    cover = np.mean(hits)
-    assert 0.91 <= cover <= 0.99, cover
-    # P(loaded) is honest: among disk-points given P ~ p the share really loaded is ~ p (coarse bins)
-    p, t = np.ravel(p_called), np.ravel(truth_loaded)
-    for lo, hi in ((0.0, 0.2), (0.8, 1.0)):
-        m = (p >= lo) & (p <= hi)
-        assert abs(t[m].mean() - p[m].mean()) < 0.12
+    assert_honest(hits, p_called, truth_loaded)
 
 
 def test_bad_inputs_are_refused():
