@@ -128,8 +128,8 @@ class NodeState(NamedTuple):
     """The grid posterior kept after the filter took over while it is ambiguous (mass outside the
     filter's basin > ``AMBIGUITY_MASS``); accepted frames at new speeds are added to it. None otherwise."""
     recent: tuple[tuple[np.ndarray, float], ...] = ()
-    """The last ``AMBIGUITY_REBUILD_FRAMES`` frames the filter accepted (z (m,) um, speed rad/s): what
-    a stale ambiguous grid is rebuilt from."""
+    """The last ``AMBIGUITY_REBUILD_FRAMES`` frames the filter accepted since its last outlier (z (m,) um,
+    speed rad/s): what a stale ambiguous grid is rebuilt from."""
 
 
 @dataclass(frozen=True)
@@ -310,9 +310,8 @@ class Pipeline:
                 shown = (state.x, state.P)
                 if result.info is not None:
                     updated = result.info.updated
-                    recent = node.recent
-                    if updated:
-                        recent = (*recent, (z, float(onex.speed_rad_s)))[-AMBIGUITY_REBUILD_FRAMES:]
+                    # an outlier empties it: a rebuilt grid must not mix frames from before a jump with those after
+                    recent = (*node.recent, (z, float(onex.speed_rad_s)))[-AMBIGUITY_REBUILD_FRAMES:] if updated else ()
                     try:
                         ambiguity, state = self._follow_ambiguity(node.ambiguity, state, result, z, onex.speed_rad_s,
                                                                   recent)
