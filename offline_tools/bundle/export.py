@@ -201,9 +201,10 @@ def export_bundle(
     return write_bundle_files(out, onnx_path, doc)
 
 
-def write_bundle_files(out: Path, onnx_tmp: Path, doc: dict) -> dict:
+def write_bundle_files(out: Path, onnx_tmp: Path | None, doc: dict) -> dict:
     """Validate calibration.json `doc` (jsonschema and the edge's own validator), then put `onnx_tmp` in place
-    as ensemble.onnx and write calibration.json, and load the bundle back; returns `doc`.
+    as ensemble.onnx (None: the graph already there stays) and write calibration.json, and load the bundle
+    back; returns `doc`.
 
     Nothing already in `out` is replaced before the document passes both validators, so a refused export
     leaves the previous bundle as it was (only the temporary ONNX file is removed)."""
@@ -221,9 +222,11 @@ def write_bundle_files(out: Path, onnx_tmp: Path, doc: dict) -> dict:
         except SchemaError as err:
             raise ValueError(f"calibration.json would not pass the edge's schema check: {err}") from err
     except ValueError:
-        onnx_tmp.unlink(missing_ok=True)
+        if onnx_tmp is not None:
+            onnx_tmp.unlink(missing_ok=True)
         raise
-    onnx_tmp.replace(out / "ensemble.onnx")
+    if onnx_tmp is not None:
+        onnx_tmp.replace(out / "ensemble.onnx")
     tmp = out / "calibration.json.tmp"
     tmp.write_text(json.dumps(doc, indent=2))
     tmp.replace(out / "calibration.json")

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from edge_runtime.bundle import BundleError, load_bundle, load_schema, sha256_of
+from edge_runtime.bundle import BundleError, sha256_of
 
 __all__ = ["magnitude_affine_from_onnx", "add_to_bundle", "main"]
 
@@ -70,9 +70,7 @@ def add_to_bundle(directory: str | Path) -> dict:
     The ONNX file is only read (its sha256 must match calibration.json); the new JSON passes
     jsonschema and the edge's validator, and the bundle is loaded back, before this returns.
     """
-    import jsonschema
-
-    from edge_runtime.schema_check import validate
+    from .export import write_bundle_files  # export imports this module
 
     d = Path(directory)
     cal = d / "calibration.json"
@@ -87,15 +85,7 @@ def add_to_bundle(directory: str | Path) -> dict:
     if len(entry["y_mean"]) != len(doc["outputs"]):
         raise ValueError(f"{onnx_path}: y_mean has {len(entry['y_mean'])} entries, {len(doc['outputs'])} outputs")
     sur["architecture"]["magnitude_affine"] = entry
-    try:
-        jsonschema.validate(doc, load_schema())
-    except jsonschema.ValidationError as err:
-        raise ValueError(f"{cal}: would not match its schema: {err.message} at {list(err.path)}") from err
-    validate(doc, load_schema())  # SchemaError is a ValueError
-    tmp = cal.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(doc, indent=2))
-    tmp.replace(cal)
-    load_bundle(d)
+    write_bundle_files(d, None, doc)
     return entry
 
 
