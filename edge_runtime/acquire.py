@@ -66,8 +66,9 @@ import numpy as np
 
 from .surrogate import SurrogateModel
 
-__all__ = ["Grid", "GridState", "Mixture", "make_grid", "grid_step", "grid_steps", "grid_mixture", "mixture_moments",
-           "grid_moments", "MAX_POINTS", "BASIN_CELLS", "AMBIGUITY_MASS", "PRUNE_NATS"]
+__all__ = ["Grid", "GridState", "Mixture", "make_grid", "grid_step", "grid_steps", "grid_from_frames",
+           "grid_mixture", "mixture_moments", "grid_moments", "MAX_POINTS", "BASIN_CELLS", "AMBIGUITY_MASS",
+           "PRUNE_NATS"]
 
 MAX_POINTS = 1024
 """Largest grid: 32 x 32 for two states, 5^4 for four."""
@@ -213,6 +214,12 @@ def grid_step(gs: GridState | None, z: np.ndarray, speed: float, model: Surrogat
     """
     return grid_steps(gs, np.asarray(z, dtype=float)[None, :], (speed,), model, grid, sensor_var,
                       prune_nats=prune_nats)
+
+
+def grid_from_frames(frames, model: SurrogateModel, grid: Grid, sensor_var: float) -> GridState:
+    """A fresh grid posterior of ``frames`` ((z (m,) um, speed rad/s) pairs) in one call (``grid_steps``):
+    the tracker's mode check and restart, and a stale ambiguous grid's rebuild."""
+    return grid_steps(None, np.stack([z for z, _ in frames]), [w for _, w in frames], model, grid, sensor_var)
 
 
 def grid_steps(gs: GridState | None, zs: np.ndarray, speeds, model: SurrogateModel, grid: Grid,

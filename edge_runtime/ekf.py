@@ -145,14 +145,7 @@ class FilterConfig:
 
     def gate(self, m: int) -> float:
         """NIS above which an innovation of m components is an outlier (inf when gating is off)."""
-        return math.inf if self.gate_prob >= 1.0 else _gate(self.gate_prob, m)
-
-
-
-
-@functools.lru_cache(maxsize=64)
-def _gate(prob: float, m: int) -> float:
-    return chi2_ppf(prob, m)
+        return math.inf if self.gate_prob >= 1.0 else chi2_ppf(self.gate_prob, m)  # cached there
 
 
 class FilterState(NamedTuple):

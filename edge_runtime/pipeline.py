@@ -44,7 +44,16 @@ import numpy as np
 
 from firmware_protocol import AccelBlock, DecodeError, Status, Summary1X
 
-from .acquire import AMBIGUITY_MASS, GridState, Mixture, grid_mixture, grid_step, grid_steps, make_grid, mixture_moments
+from .acquire import (
+    AMBIGUITY_MASS,
+    GridState,
+    Mixture,
+    grid_from_frames,
+    grid_mixture,
+    grid_step,
+    make_grid,
+    mixture_moments,
+)
 from .bundle import Bundle
 from .ekf import FilterState
 from .estimate import (
@@ -402,9 +411,8 @@ class Pipeline:
         if amb is None or not result.info.updated:
             return amb, state
         if amb.anchor is not None and self._moved(state, amb.anchor):
-            speeds = tuple(w for _, w in recent)
-            grid = grid_steps(None, np.stack([z_j for z_j, _ in recent]), speeds, self.model, self.grid,
-                              self.cfg.sensor_var)
+            grid = grid_from_frames(recent, self.model, self.grid, self.cfg.sensor_var)
+            speeds = grid.speeds
         elif np.min(np.abs(np.asarray(amb.speeds) - speed)) <= AMBIGUITY_SPEED_STEP * speed:
             return amb, state
         else:

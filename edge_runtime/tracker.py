@@ -67,7 +67,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .acquire import Grid, GridState, grid_moments, grid_steps, make_grid
+from .acquire import Grid, GridState, grid_from_frames, grid_moments, make_grid
 from .bundle import Bundle
 from .ekf import FilterConfig, FilterState, StepInfo, adapt_q, initial_state, iterated_update, predict
 from .errors import ConfigError
@@ -272,7 +272,7 @@ def _grid_restart(frames: tuple[tuple[np.ndarray, float], ...], k: int, model: S
     frames before the current one (the mode check's grid, during the run), then updated on the current
     frame, whose result is the race's first score; (None, None, grid) when it gates that frame."""
     head, (z, w) = frames[:-1], frames[-1]
-    gs = grid_steps(None, np.stack([f[0] for f in head]), [f[1] for f in head], model, _grid(model), cfg.sensor_var)
+    gs = grid_from_frames(head, model, _grid(model), cfg.sensor_var)
     x0, P0 = grid_moments(gs, _grid(model), basin=True)
     rival = start_state(x0, P0, gs.speeds, model, cfg, k - 1)
     new, r = _track_one(rival, z, w, model, cfg, False, max_iter)
@@ -306,8 +306,7 @@ def _track_one(state: FilterState, z, speed_rad_s: float, model: SurrogateModel,
     if len(pending) < MODE_CHECK_RUN:
         return state, TrackResult(info, first[0], iters)
     frames = (*pending[1:][-MODE_CHECK_FRAMES + 1 :], (z, float(speed_rad_s)))
-    gs = grid_steps(None, np.stack([z_j for z_j, _ in frames]), [w_j for _, w_j in frames], model, _grid(model),
-                    cfg.sensor_var)
+    gs = grid_from_frames(frames, model, _grid(model), cfg.sensor_var)
     iters += len(frames)
     x0, P0 = grid_moments(gs, _grid(model), basin=True)
     d = x0 - state.x
@@ -318,9 +317,8 @@ def _track_one(state: FilterState, z, speed_rad_s: float, model: SurrogateModel,
     return state, TrackResult(info, first[0], iters, grid=gs)
 
 
-@functools.lru_cache(maxsize=8)
 def _lr_gate(n: int) -> float:
-    return chi2_ppf(0.999, n)
+    return chi2_ppf(0.999, n)  # cached there
 
 
 @functools.lru_cache(maxsize=8)
