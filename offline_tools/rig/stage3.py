@@ -32,6 +32,7 @@ from .edge_comparison import (
     static_gaussian,
 )
 from .forward import rig_model_path
+from .model_selection import posterior_scores
 from .posterior import Posterior, PriorSettings, condition_posterior
 from .scoring import score
 from .tracking import reconvergence, tracking_stream
@@ -103,8 +104,7 @@ def run_stage3(rec: RigRecords, st: StageTwo, scored: list[str], rng: np.random.
                 mix[c] = mixture_posterior(bundle, st, z, w, rng)
         u_true = rec.condition_unbalance(scored)
         post = [mix[c] for c in scored]
-        s_mix = score(u_true, np.array([p.mean for p in post]), np.array([p.p_loaded for p in post]),
-                      np.array([p.covers(u) for p, u in zip(post, u_true, strict=True)]))
+        s_mix = posterior_scores(post, u_true)  # the primary prior's point rule is the mean
         track = reconvergence(*tracking_stream(rec, scored, work / "tracking.wire", work / "tracking.jsonl",
                                                work / "rk4_rig"))
         vs_committed = None
