@@ -24,6 +24,8 @@ from ..common import emit_json, log
 
 __all__ = ["add_commands", "add_bench_args", "BENCHMARKS", "run_bench"]
 
+LINEAR_DISCREPANCY_DRAWS = 4
+"""Draws of the primary's linear discrepancy E_s per stage-2 draw (16 x 4 = 64 pooled models; the protocol's)."""
 BENCHMARKS = {"rig": "RK-4 rig: ICM vs the calibrated Bayesian estimators (primary, cross-validated)"}
 
 
@@ -235,7 +237,12 @@ def run_bench(args: argparse.Namespace) -> int:
     """`offline-tools bench rig`."""
     from .calibration import dwell_speeds
     from .dataset import SPEEDS, extrapolation_split, grouped_folds, load_rig_data
-    from .estimators import diagnose_conditions, least_squares_estimates, physics_influence
+    from .estimators import (
+        diagnose_conditions,
+        least_squares_estimates,
+        linear_discrepancy_influence,
+        physics_influence,
+    )
     from .forward import THETA_NAMES, RigForward
     from .icm import CALIBRATION_CONDITIONS, fit_icm, icm_estimates
     from .model_selection import PRIORS, fit_candidate, posterior_scores, select_candidate
@@ -260,8 +267,16 @@ def run_bench(args: argparse.Namespace) -> int:
     # primary: the two-component prior and posterior mean; the a-priori scale-mixture prior with the median rule
     # is scored beside it (docs/rig/cv_selection_protocol.md, amendment 1)
     draws = cal.parameter_draws(args.rig_draws)
-    primary_model = [physics_influence(fw.influence(theta)[0], rec, tau, sd) for theta, tau, sd in draws]
-    post_p = diagnose_conditions(primary_model, rec, scored, rng)
+    const_model = [physics_influence(fw.influence(theta)[0], rec, tau, sd) for theta, tau, sd in draws]
+    s_const = posterior_scores(diagnose_conditions(const_model, rec, scored, rng), u_true)
+    log(f"primary, constant d (as it was): {s_const}")
+    # the primary: the discrepancy linear in the unbalance (docs/rig/primary_discrepancy_protocol.md), on its own
+    # generator, so that every figure after it (the cv folds above all) is drawn as before it was added
+    lin_rng = np.random.default_rng([args.rig_seed, 18, 8])
+    primary_model = [m for theta, tau, sd in draws
+                     for m in linear_discrepancy_influence(fw.influence(theta)[0], rec, tau, sd, lin_rng,
+                                                           LINEAR_DISCREPANCY_DRAWS)]
+    post_p = diagnose_conditions(primary_model, rec, scored, lin_rng)
     s_p = posterior_scores(post_p, u_true)
     log(f"primary: {s_p}")
 
@@ -304,6 +319,8 @@ def run_bench(args: argparse.Namespace) -> int:
         "icm_roc_auc": s_icm["roc_auc"],
         "icm_extrapolating_r2pred": r2_icm,
         "primary": s_p,
+        "primary_form": "discrepancy linear in the unbalance, E_s U (docs/rig/primary_discrepancy_protocol.md)",
+        "primary_constant_d": s_const,
         "primary_logscale_median": s_p_alt,
         "cv": s_cv,
         "cv_extrapolating_r2pred": r2_cv,

@@ -3,9 +3,12 @@
 Both give each condition the exact static posterior of `posterior.condition_posterior`; they differ
 in where the influence matrices A_s, the baseline m_s and the discrepancy come from:
 
-- primary (`physics_influence`): A_s = H_s(theta) of the physics model at the DRAM posterior median,
-  m_s the mean BASE 1X, tau and sigma_d from the same calibration (BASE + A007 + A015 only). The
-  response-space discrepancy sigma_d is shared by the repeats at one speed.
+- primary (`linear_discrepancy_influence`): A_s = H_s(theta) + E_s, the physics model's influence
+  matrices at a stage-2 draw plus a discrepancy linear in the unbalance, E_s drawn from its posterior
+  given the trial runs (stage 2's response-space term d_js = E_s u_j: docs/rig/primary_discrepancy_protocol.md);
+  m_s the mean BASE 1X, tau from the same calibration (BASE + A007 + A015 only).
+- primary as it was (`physics_influence`): A_s = H_s(theta), and the response-space discrepancy
+  sigma_d added to every condition's response, shared by its repeats at one speed.
 - cv (`affine_influence`): per speed, an affine least-squares fit y = m_s + A_s U over all records
   of the training conditions (the data-driven estimators' information); tau by moments of the
   training conditions' residual offsets in unbalance units (minus the sensor-noise share); optionally
@@ -17,18 +20,21 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+import scipy.linalg as sla
 from scipy.linalg import solve_triangular
 from scipy.optimize import nnls
 
 from .calibration import same_speed_block, sensor_noise_um
 from .dataset import SPEEDS, RigRecords
 from .drift import OffsetDrift, condition_time_h, fit_drift
-from .posterior import Posterior, PriorSettings, condition_posterior
+from .icm import TRIAL_RUNS
+from .posterior import Posterior, PriorSettings, condition_posterior, to_real_design
 
 __all__ = [
     "DISCREPANCIES",
     "InfluenceModel",
     "physics_influence",
+    "linear_discrepancy_influence",
     "affine_influence",
     "diagnose_conditions",
     "least_squares_estimates",
@@ -59,6 +65,46 @@ def physics_influence(H: np.ndarray, rec: RigRecords, tau_gmm: float, sigma_d_um
         PriorSettings(sigma_e_um=sigma_e, tau_gmm=tau_gmm, **prior),
         sigma_d_um,
     )
+
+
+def linear_discrepancy_influence(
+    H: np.ndarray, rec: RigRecords, tau_gmm: float, sigma_d_um: float, rng: np.random.Generator, k: int, **prior
+) -> list[InfluenceModel]:
+    """Primary: k models A_s = H_s + E_s, E_s drawn from its posterior given the trial runs (H (speeds, 4, 2)
+    complex um per g mm at one stage-2 draw of theta; tau [g mm], sigma_d [um] from the same draw).
+
+    Stage 2's likelihood for trial run j (u_j loading disk j only) is y_r - V0_s = H_s (u_j + delta_j) + d_js + e_r;
+    d_js = E_s u_j makes the response-space term a column of a discrepancy linear in the unbalance,
+    E_s[:, j] ~ CN(0, sigma_d^2 / |u_j|^2 I_4). Conditioning d_j (both speeds) on the trial's records, with
+    delta_j and e_r integrated out, gives its Gaussian posterior exactly (in interleaved real coordinates);
+    the directions of the data that delta_j can explain stay uncertain there. The models carry delta's tau
+    and no separate response-space term (sigma_d_um 0): E_s U is the discrepancy of every condition."""
+    sigma_e = sensor_noise_um(rec, ["BASE", *TRIAL_RUNS])
+    v0 = {s: rec.mean_x1("BASE", s) for s in SPEEDS}
+    n_s, n_p = H.shape[0], H.shape[1]
+    E = np.zeros((k, n_s, n_p, 2), dtype=complex)
+    for j, t in enumerate(TRIAL_RUNS):
+        u = rec.condition_unbalance([t])[0]  # (2,) complex g mm, disk j loaded only (icm.fit_icm checks it)
+        idx = rec.rows(t)
+        s_idx = np.array([SPEEDS.index(s) for s in rec.speed[idx]])
+        G = to_real_design(H[s_idx].reshape(-1, 2))  # (2 R P, 4): delta_j through H at each record's speed
+        resid = np.concatenate([rec.x1[i] - v0[rec.speed[i]] - H[s_idx[m]] @ u for m, i in enumerate(idx)])
+        r = np.column_stack([resid.real, resid.imag]).ravel()
+        # M maps d_j = (d_j,s per speed, 2 P reals each) to the records' coordinates
+        M = np.zeros((r.size, 2 * n_p * n_s))
+        for m, si in enumerate(s_idx):
+            M[2 * n_p * m : 2 * n_p * (m + 1), 2 * n_p * si : 2 * n_p * (si + 1)] = np.eye(2 * n_p)
+        var_d = 0.5 * sigma_d_um**2  # per real coordinate
+        S = 0.5 * sigma_e**2 * np.eye(r.size) + 0.5 * tau_gmm**2 * G @ G.T + var_d * M @ M.T
+        cf = sla.cho_factor(S, lower=True)
+        K = var_d * sla.cho_solve(cf, M).T  # Sigma_d M^T S^-1
+        mean = K @ r
+        cov = var_d * np.eye(M.shape[1]) - K @ M * var_d
+        L = np.linalg.cholesky(0.5 * (cov + cov.T) + 1e-12 * var_d * np.eye(cov.shape[0]))
+        d = mean + rng.standard_normal((k, mean.size)) @ L.T  # (k, 2 P S) real
+        E[:, :, :, j] = (d[:, 0::2] + 1j * d[:, 1::2]).reshape(k, n_s, n_p) / u[j]
+    settings = PriorSettings(sigma_e_um=sigma_e, tau_gmm=tau_gmm, **prior)
+    return [InfluenceModel({s: H[i] + E[m, i] for i, s in enumerate(SPEEDS)}, v0, settings, 0.0) for m in range(k)]
 
 
 DISCREPANCIES = ("const", "slope", "const+d", "slope+d", "tails", "slope+tails", "drift")
