@@ -77,7 +77,10 @@ def linear_discrepancy_influence(
     d_js = E_s u_j makes the response-space term a column of a discrepancy linear in the unbalance,
     E_s[:, j] ~ CN(0, sigma_d^2 / |u_j|^2 I_4). Conditioning d_j (both speeds) on the trial's records, with
     delta_j and e_r integrated out, gives its Gaussian posterior exactly (in interleaved real coordinates);
-    the directions of the data that delta_j can explain stay uncertain there. The models carry delta's tau
+    the directions of the data that delta_j can explain stay uncertain there. As in stage 2, delta_j enters
+    through H (not H + E: second order, but with E at 35 % of H the pooled coverage of E fell to 0.90 in
+    tests/rig/test_linear_discrepancy.py's setting) and V0_s is taken as known (its noise, sigma_e^2 / 3 per
+    channel, is shared by the records at one speed as d is, against sigma_d^2 ~ 2 um^2). The models carry delta's tau
     and no separate response-space term (sigma_d_um 0): E_s U is the discrepancy of every condition."""
     sigma_e = sensor_noise_um(rec, ["BASE", *TRIAL_RUNS])
     v0 = {s: rec.mean_x1("BASE", s) for s in SPEEDS}
