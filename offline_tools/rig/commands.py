@@ -296,6 +296,8 @@ def run_bench(args: argparse.Namespace) -> int:
         x_r2[name] = r2pred(u_x, np.array([p.estimate for p in diagnose_conditions(x_model, rec, test, rng)]))
         r2_ls = r2pred(u_x, least_squares_estimates(x_model, rec, test))  # the same A, m for every candidate
     r2_cv = x_r2[x_sel.name]
+    # the primary never sees a scored condition: its R2pred on the split's test conditions is its own posteriors'
+    r2_p = r2pred(u_x, np.array([post_p[scored.index(c)].estimate for c in test]))
     r2_icm = r2pred(u_x, icm_estimates(icm, rec, test))
     cand_scores = {name: {**posterior_scores([cv["candidate_posts"][name][c] for c in scored], u_true),
                           "extrapolating_r2pred": x_r2[name]} for name in cv["candidates"]}
@@ -320,6 +322,7 @@ def run_bench(args: argparse.Namespace) -> int:
         "icm_extrapolating_r2pred": r2_icm,
         "primary": s_p,
         "primary_form": "discrepancy linear in the unbalance, E_s U (docs/rig/primary_discrepancy_protocol.md)",
+        "primary_extrapolating_r2pred": r2_p,
         "primary_constant_d": s_const,
         "primary_logscale_median": s_p_alt,
         "cv": s_cv,
