@@ -233,12 +233,13 @@ def adapt_q(state: FilterState, q: np.ndarray | None, cfg: FilterConfig) -> Filt
             total = total - old
             if float(np.vdot(old, old)) > float(np.vdot(total, total)):
                 total = sum(window)
-    Q = np.zeros_like(state.P)
     if window:
         mean = total / cfg.window
         w, V = np.linalg.eigh(0.5 * (mean + mean.T))
         Q = (V * np.maximum(w, 0.0)) @ V.T  # the nearest PSD matrix: negative excess is no process noise
-    Q.flat[:: Q.shape[0] + 1] = np.maximum(Q.diagonal(), cfg.q_floor)  # the diagonal floored
+        Q.flat[:: Q.shape[0] + 1] = np.maximum(Q.diagonal(), cfg.q_floor)  # the diagonal floored
+    else:
+        Q = np.diag(np.maximum(cfg.q_floor, 0.0))  # an empty window: no excess, the zero matrix floored
     return state._replace(Q=Q, window=window, window_sum=total)
 
 
@@ -268,6 +269,29 @@ class _Gain(NamedTuple):
         return state._replace(x=self.x, P=self.P, C=self.C, dc=self.dc, P_cc=self.P_cc)
 
 
+_LOG_2PI = math.log(2.0 * math.pi)
+
+
+def _plus_noise(HPHt: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """S = sym(H_a P_a H_a^T) + R (m, m) for R (m, m) or its diagonal (m,).
+
+    A diagonal R is added to the diagonal only: the same sums as adding the matrix (its zeros
+    change nothing), and symmetrising first leaves the diagonal as it is (0.5 (d + d) = d), so
+    this is what ``0.5 (S + S^T)`` of ``H_a P_a H_a^T + R`` gives, bit for bit, in fewer calls.
+    """
+    S = 0.5 * (HPHt + HPHt.T)
+    if R.ndim == 1:
+        S.flat[:: S.shape[0] + 1] += R
+        return S
+    S = HPHt + R
+    return 0.5 * (S + S.T)
+
+
+def _noise_term(K: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """K R K^T for R (m, m) or its diagonal (m,): (K r) K^T is K R K^T term for term (R is zero off its diagonal)."""
+    return (K * R) @ K.T if R.ndim == 1 else K @ R @ K.T
+
+
 @functools.lru_cache(maxsize=16)
 def _state_rows(n: int, p: int) -> np.ndarray:
     """[I_n 0] (n, n+p): the state rows of the augmented identity (read-only, built once per shape)."""
@@ -293,14 +317,13 @@ def _schmidt(state: FilterState, z, h, H, Hc, R, cfg: FilterConfig) -> _Gain:
     if cfg.consider_update > 0.0:
         return _partial(state, y, Ha, Pa, R, cfg)
     PaHt = Pa @ Ha.T  # (n+p, m): cov(a, z); its first n rows are cov(x, z) = P H^T + C H_c^T
-    S = Ha @ PaHt + R  # = H P H^T + H C H_c^T + H_c C^T H^T + H_c P_cc H_c^T + R
-    S = 0.5 * (S + S.T)
+    S = _plus_noise(Ha @ PaHt, R)  # = H P H^T + H C H_c^T + H_c C^T H^T + H_c P_cc H_c^T + R
     L = np.linalg.cholesky(S)  # S must be positive definite; its factor gives log det S
     # K^T = S^-1 (P H^T + C H_c^T)^T and S^-1 y from one solve with both right-hand sides
     sol = np.linalg.solve(S, np.concatenate((PaHt[:n].T, y[:, None]), axis=1))
     K = sol[:, :n].T  # (n, m)
     nis = float(y @ sol[:, n])
-    loglik = -0.5 * (nis + 2.0 * float(np.log(L.diagonal()).sum()) + m * math.log(2.0 * math.pi))
+    loglik = -0.5 * (nis + 2.0 * float(np.log(L.diagonal()).sum()) + m * _LOG_2PI)
     # Joseph form of the augmented covariance with gain [K; 0]: A = I - [K; 0] H_a, whose state
     # rows are A_x = [I - K H, -K H_c] and consider rows [0, I]; so [P^+, C^+] = A_x P_a A^T + [K R K^T, 0]:
     #   C^+ = (A_x P_a)[:, n:] = (I - K H) C - K H_c P_cc
@@ -308,7 +331,7 @@ def _schmidt(state: FilterState, z, h, H, Hc, R, cfg: FilterConfig) -> _Gain:
     Ax = _state_rows(n, Pa.shape[0] - n) - K @ Ha
     AP = Ax @ Pa
     C_new = AP[:, n:]
-    P_new = AP @ Ax.T + K @ R @ K.T
+    P_new = AP @ Ax.T + _noise_term(K, R)
     x_new = x + K @ y
     clipped = bool(((x_new < cfg.low) | (x_new > cfg.high)).any())
     x_new = np.minimum(np.maximum(x_new, cfg.low), cfg.high)  # np.clip's result, without its overhead
@@ -334,16 +357,15 @@ def _partial(state: FilterState, y, Ha, Pa, R, cfg: FilterConfig) -> _Gain:
     n, m = state.x.size, y.size
     eye, w = _partial_rows(n, Pa.shape[0] - n, cfg.consider_update)
     PaHt = Pa @ Ha.T  # (n+p, m): cov(a, z)
-    S = Ha @ PaHt + R
-    S = 0.5 * (S + S.T)
+    S = _plus_noise(Ha @ PaHt, R)
     L = np.linalg.cholesky(S)
     sol = np.linalg.solve(S, np.concatenate((PaHt.T, y[:, None]), axis=1))
     Ka = sol[:, :-1].T  # (n+p, m): the augmented system's optimal gain [K; K_c]
     nis = float(y @ sol[:, -1])
-    loglik = -0.5 * (nis + 2.0 * float(np.log(L.diagonal()).sum()) + m * math.log(2.0 * math.pi))
+    loglik = -0.5 * (nis + 2.0 * float(np.log(L.diagonal()).sum()) + m * _LOG_2PI)
     Kp = Ka if cfg.consider_update == 1.0 else Ka * w  # K' = [K; beta K_c]
     A = eye - Kp @ Ha
-    Pa_new = A @ Pa @ A.T + Kp @ R @ Kp.T
+    Pa_new = A @ Pa @ A.T + _noise_term(Kp, R)
     Pa_new = 0.5 * (Pa_new + Pa_new.T)
     corr = Kp @ y
     x_new = state.x + corr[:n]
@@ -371,6 +393,11 @@ def update(
     return new, StepInfo(g.y, g.S, g.nis, g.loglik, True, g.clipped)
 
 
+def _steps(x: np.ndarray, ref: np.ndarray, std: list[float]) -> float:
+    """max_i |x_i - ref_i| / std_i: the largest component of a step, in standard deviations."""
+    return max(abs(a - b) / s for a, b, s in zip(x.tolist(), ref.tolist(), std, strict=True))
+
+
 def iterated_update(
     state: FilterState,
     z: np.ndarray,
@@ -388,25 +415,26 @@ def iterated_update(
     """
     x_bar = state.x
     h, H, Hc, var = evaluate(x_bar)
-    g = _schmidt(state, z, h, H, Hc, np.diag(sensor_var + var), cfg)
+    g = _schmidt(state, z, h, H, Hc, sensor_var + var, cfg)  # R = diag(sensor_var + var), passed as its diagonal
     first = g
     # the adaptation sees the first linearisation's innovation (the one the gate judges)
     q = excess_correction(g.K, g.y, g.S, H, state.Q)
     if g.nis > cfg.gate(z.size):
         return adapt_q(state, q, cfg), StepInfo(g.y, g.S, g.nis, g.loglik, False, False), 1
-    std = np.sqrt(np.maximum(g.P.diagonal(), 1e-300))
+    # steps in posterior sd, on Python floats (n values: numpy's per-call cost would be most of it)
+    std = [math.sqrt(max(v, 1e-300)) for v in g.P.diagonal().tolist()]
     it = 1
     # a first step within the posterior's standard deviation stays where the linearisation is
     # trusted anyway (the EKF's own assumption); only larger corrections are relinearised
-    if float((np.abs(g.x - x_bar) / std).max()) < ITERATE_ABOVE_STD:
+    if _steps(g.x, x_bar, std) < ITERATE_ABOVE_STD:
         max_iter = 1
     while it < max_iter:
         x_i = g.x
         h, H, Hc, var = evaluate(x_i)
         it += 1
         # linearised at x_i: the innovation about x^- is z - h(x_i) - H_i (x^- - x_i)
-        g = _schmidt(state, z, h + H @ (x_bar - x_i), H, Hc, np.diag(sensor_var + var), cfg)
-        if float((np.abs(g.x - x_i) / std).max()) < tol:
+        g = _schmidt(state, z, h + H @ (x_bar - x_i), H, Hc, sensor_var + var, cfg)
+        if _steps(g.x, x_i, std) < tol:
             break
     new = adapt_q(g.apply(state), q, cfg)
     return new, StepInfo(first.y, first.S, first.nis, first.loglik, True, g.clipped or first.clipped), it

@@ -40,8 +40,6 @@ MIN_WEIGHT = 1e-9
 KG_M_IN = {"kg m": 1.0, "g mm": 1e6}
 """One kg m in each unit an unbalance state may have: the alarm threshold is compared in the state's unit."""
 
-_erf = np.vectorize(math.erf, otypes=[float])
-
 
 @dataclass(frozen=True)
 class AlarmConfig:
@@ -142,8 +140,12 @@ def _heavy(mix: Mixture) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def _mixture_quantile(q: float, w: np.ndarray, mu: np.ndarray, sd: np.ndarray, low: float, high: float) -> float:
     """The q quantile of sum_k w_k N(mu_k, sd_k^2) cut to [low, high], by bisection (to 1e-9 of the range)."""
 
+    scale = np.sqrt(2.0) * np.maximum(sd, 1e-300)  # (K,): the same for every t, computed once
+    erf = math.erf
+
     def cdf(t: float) -> float:
-        return float(w @ (0.5 * (1.0 + _erf((t - mu) / (np.sqrt(2.0) * np.maximum(sd, 1e-300))))))
+        # math.erf per component on Python floats (what np.vectorize called, without its per-call overhead)
+        return float(w @ (0.5 * (1.0 + np.array([erf(v) for v in ((t - mu) / scale).tolist()]))))
 
     if cdf(low) >= q:
         return low

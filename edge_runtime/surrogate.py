@@ -271,17 +271,24 @@ class SurrogateModel:
         # rounded once, when they are written into it
         self._stencil = self._rows(np.zeros((rows, n)), C, 0.0).astype(np.float32)
         self._up_rows, self._down_rows = 1 + 2 * np.arange(n), 2 + 2 * np.arange(n)
-        # the entries evaluate() fills, as one scatter: flat positions in the stencil and the index of
-        # each one's value in v = [x (n), x + step (n), x - step (n), speed] (the state columns of every
-        # row hold x except row 1 + 2i / 2 + 2i of state i, which hold its up / down value)
+        # every entry of the stencil as an index into v = [x (n), x + step (n), x - step (n), speed, the
+        # consider columns' fixed values (float64, as the template was built from them)]: the state columns
+        # of every row hold x except row 1 + 2i / 2 + 2i of state i, which hold its up / down value.
+        # evaluate() builds the float32 rows from v in one conversion (the same rounding as writing them in)
         cols = len(self.bundle.input_names)
-        src = np.zeros((rows, n), dtype=np.intp) + np.arange(n)
-        src[self._up_rows, np.arange(n)] = n + np.arange(n)
-        src[self._down_rows, np.arange(n)] = 2 * n + np.arange(n)
-        dst = np.arange(rows)[:, None] * cols + self._idx_state[None, :]
-        self._fill_dst = np.concatenate((dst.ravel(), np.arange(rows) * cols + self._idx_speed))
-        self._fill_src = np.concatenate((src.ravel(), np.full(rows, 3 * n)))
-        self._c_width = 2.0 * self._c_step  # (p,) the consider parameters' central-difference widths
+        src = np.zeros((rows, cols), dtype=np.intp)
+        src[:, self._idx_state] = np.arange(n)
+        src[self._up_rows, self._idx_state] = n + np.arange(n)
+        src[self._down_rows, self._idx_state] = 2 * n + np.arange(n)
+        src[:, self._idx_speed] = 3 * n
+        if p:
+            src[:, self._idx_consider] = 3 * n + 1 + np.arange(rows * p).reshape(rows, p)
+        self._fill_src: list[int] = src.ravel().tolist()
+        self._consider_values: list[float] = C.ravel().tolist()
+        # Python-float copies of the domain for evaluate()'s per-frame step arithmetic (n values)
+        self._x_step_list, self._low_list = self._x_step.tolist(), self.low.tolist()
+        self._high_list = self.high.tolist()
+        self._c_width_list: list[float] = (2.0 * self._c_step).tolist()  # the consider pairs' widths
         cfg = self.bundle.config["surrogate"]
         self._onnx_in, self._onnx_out = cfg["onnx_input"], list(cfg["onnx_outputs"])
 
@@ -302,27 +309,25 @@ class SurrogateModel:
         one per speed paid the session's fixed cost K times.
         """
         n = self.n
-        x = np.asarray(x, dtype=float)
+        # the state steps on Python floats (n values; the same IEEE operations as numpy's, without its per-call cost)
+        xs = np.asarray(x, dtype=float).tolist()
+        lo_x = [max(v - d, lo) for v, d, lo in zip(xs, self._x_step_list, self._low_list, strict=True)]
+        hi_x = [min(v + d, hi) for v, d, hi in zip(xs, self._x_step_list, self._high_list, strict=True)]
         K = len(speeds)
-        lo_x = np.maximum(x - self._x_step, self.low)
-        hi_x = np.minimum(x + self._x_step, self.high)
-        rows = self._stencil.copy() if K == 1 else np.tile(self._stencil, (K, 1))
-        # the state and speed entries of every stencil in one scatter (rounded to float32 once, as they are written)
-        values = np.empty((K, 3 * n + 1))
-        values[:, : 3 * n] = np.concatenate((x, hi_x, lo_x))
-        values[:, 3 * n] = speeds
-        rows.reshape(K, -1)[:, self._fill_dst] = values[:, self._fill_src]
-        mean32, var32 = self.bundle.session.run(self._onnx_out, {self._onnx_in: rows})
         R = self._stencil.shape[0]
+        # every entry of the K stencils from v (_stencil_template), rounded to float32 in one conversion
+        values = [xs + hi_x + lo_x + [float(w)] + self._consider_values for w in speeds]
+        rows = np.array([v[i] for v in values for i in self._fill_src], dtype=np.float32).reshape(K * R, -1)
+        mean32, var32 = self.bundle.session.run(self._onnx_out, {self._onnx_in: rows})
         mean = mean32.astype(np.float64).reshape(K, R, -1)
         centre = var32[::R].tolist()  # (K, m): the variance used is the centre row's
         # a sum of float32 values in float64 cannot overflow: it is finite exactly when every value is
         if not (math.isfinite(mean.sum()) and all(0.0 <= v < math.inf for row in centre for v in row)):
             # numerical trouble, not bad input: the filter must not take it (the pipeline flags the frame)
-            raise FloatingPointError(f"surrogate output not finite (or a variance < 0) at state {x.tolist()}, "
+            raise FloatingPointError(f"surrogate output not finite (or a variance < 0) at state {xs}, "
                                      f"speed(s) {list(speeds)} rad/s")
         # central differences of all n + p up/down row pairs at once, each over its actual width
-        width = np.concatenate((np.where(hi_x > lo_x, hi_x - lo_x, 1.0), self._c_width))
+        width = np.array([h - lo if h > lo else 1.0 for h, lo in zip(hi_x, lo_x, strict=True)] + self._c_width_list)
         J = ((mean[:, 1::2] - mean[:, 2::2]) / width[:, None]).transpose(0, 2, 1)  # (K, m, n + p) = [H  H_c]
         cal = self.bundle.calibrators
         return [Evaluation(mean[i, 0], J[i, :, :n], J[i, :, n:],
