@@ -137,25 +137,52 @@ def _heavy(mix: Mixture) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return w / w.sum(), mix.means[keep], mix.covs[keep]
 
 
-def _mixture_quantile(q: float, w: np.ndarray, mu: np.ndarray, sd: np.ndarray, low: float, high: float) -> float:
-    """The q quantile of sum_k w_k N(mu_k, sd_k^2) cut to [low, high], by bisection (to 1e-9 of the range)."""
+ERF_SATURATES = 6.0
+"""math.erf(z) is +-1.0 exactly for |z| >= this (1 - erf(6) = 2e-17, below half an ulp of 1; tested)."""
 
-    scale = np.sqrt(2.0) * np.maximum(sd, 1e-300)  # (K,): the same for every t, computed once
+
+def _mixture_quantiles(qs: list[float], w: np.ndarray, mu: np.ndarray, sd: np.ndarray, low: list[float],
+                       high: list[float]) -> list[float]:
+    """The q_j quantile of sum_k w_k N(mu_jk, sd_jk^2) cut to [low_j, high_j] for each problem j, by bisection
+    (to 1e-9 of the range): qs (J,), w (K,), mu and sd (J, K).
+
+    The J bisections run side by side, each as it would alone (its own steps, its own end), so that
+    each step costs one pass over all J x K components: a problem's cdf is the same sum (w @ its own
+    row) of the same math.erf values as when it is bisected alone.
+    """
+    scale = np.sqrt(2.0) * np.maximum(sd, 1e-300)  # (J, K): the same for every t, computed once
+    J, K = mu.shape
     erf = math.erf
 
-    def cdf(t: float) -> float:
-        # math.erf per component on Python floats (what np.vectorize called, without its per-call overhead)
-        return float(w @ (0.5 * (1.0 + np.array([erf(v) for v in ((t - mu) / scale).tolist()]))))
+    def cdfs(ts: list[float]) -> list[float]:
+        z = ((np.array(ts)[:, None] - mu) / scale).ravel()
+        # math.erf on Python floats (numpy has none) where it is not +-1: for |z| >= ERF_SATURATES it
+        # is +-1.0 exactly in float64, so most components (far from t) cost no call
+        e = np.sign(z)
+        near = np.flatnonzero(np.abs(z) < ERF_SATURATES)
+        e[near] = [erf(v) for v in z[near].tolist()]
+        v = 0.5 * (1.0 + e.reshape(J, K))
+        return [float(w @ v[j]) for j in range(J)]
 
-    if cdf(low) >= q:
-        return low
-    if cdf(high) <= q:
-        return high
-    lo, hi = low, high
-    while hi - lo > 1e-9 * (high - low):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if cdf(mid) < q else (lo, mid)
-    return 0.5 * (lo + hi)
+    out: list[float | None] = [None] * J
+    at_low, at_high = cdfs(low), cdfs(high)
+    lo, hi = list(low), list(high)
+    for j in range(J):
+        if at_low[j] >= qs[j]:
+            out[j] = low[j]
+        elif at_high[j] <= qs[j]:
+            out[j] = high[j]
+    todo = [j for j in range(J) if out[j] is None and hi[j] - lo[j] > 1e-9 * (high[j] - low[j])]
+    while todo:
+        mids = [0.5 * (a + b) for a, b in zip(lo, hi, strict=True)]
+        c = cdfs(mids)
+        for j in todo:
+            if c[j] < qs[j]:
+                lo[j] = mids[j]
+            else:
+                hi[j] = mids[j]
+        todo = [j for j in todo if hi[j] - lo[j] > 1e-9 * (high[j] - low[j])]
+    return [0.5 * (lo[j] + hi[j]) if out[j] is None else out[j] for j in range(J)]
 
 
 def mixture_summary(
@@ -165,14 +192,15 @@ def mixture_summary(
     """{name: {mean, std, lo95, hi95, unit}} of a grid mixture: x (n,), P (n, n) its moments; the
     interval between the marginal's 2.5 % and 97.5 % quantiles, cut to the domain [low, high]."""
     w, mu, cov = _heavy(mix)
-    out = {}
-    for i, name in enumerate(names):
-        sd = np.sqrt(np.clip(cov[:, i, i], 0.0, None))
-        lo_i, hi_i = float(low[i]), float(high[i])
-        out[name] = {"mean": float(x[i]), "std": float(np.sqrt(max(P[i, i], 0.0))),
-                     "lo95": _mixture_quantile(0.025, w, mu[:, i], sd, lo_i, hi_i),
-                     "hi95": _mixture_quantile(0.975, w, mu[:, i], sd, lo_i, hi_i), "unit": units[i]}
-    return out
+    n = len(names)
+    # the 2n quantiles (2.5 % and 97.5 % of each state's marginal) bisected side by side
+    sd = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0.0, None)).T  # (n, K)
+    mu_t = np.ascontiguousarray(mu.T)  # (n, K)
+    lows, highs = [float(v) for v in low[:n]], [float(v) for v in high[:n]]
+    qs = _mixture_quantiles([0.025] * n + [0.975] * n, w, np.concatenate((mu_t, mu_t)), np.concatenate((sd, sd)),
+                            lows * 2, highs * 2)
+    return {name: {"mean": float(x[i]), "std": float(np.sqrt(max(P[i, i], 0.0))), "lo95": qs[i],
+                   "hi95": qs[n + i], "unit": units[i]} for i, name in enumerate(names)}
 
 
 def mixture_exceed_probability(mix: Mixture, low: np.ndarray, high: np.ndarray, cfg: AlarmConfig) -> float:

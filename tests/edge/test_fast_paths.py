@@ -1,4 +1,4 @@
-"""The per-frame fast paths equal their plain forms: synchronous 1X, the one-value BVS correction."""
+"""The per-frame fast paths equal their plain forms: synchronous 1X, the one-value BVS correction, mixture quantiles."""
 
 from __future__ import annotations
 
@@ -76,3 +76,49 @@ def test_bvs_transform_one_equals_transform():
             bvs.transform_one(bad)
     with pytest.raises(RuntimeError, match="not fitted"):
         BinwiseVarianceScaler().transform_one(1.0)
+
+
+def test_erf_is_exactly_one_beyond_the_saturation_point():
+    from edge_runtime.estimate import ERF_SATURATES
+
+    z = np.concatenate((np.linspace(ERF_SATURATES, 40.0, 20001), np.geomspace(40.0, 1e300, 200), [np.inf]))
+    assert all(math.erf(v) == 1.0 and math.erf(-v) == -1.0 for v in z.tolist())
+
+
+def _quantile_alone(q, w, mu, sd, low, high):
+    """One mixture quantile by its own bisection, each cdf with math.erf on every component (the plain form)."""
+    scale = np.sqrt(2.0) * np.maximum(sd, 1e-300)
+
+    def cdf(t):
+        return float(w @ (0.5 * (1.0 + np.array([math.erf(v) for v in ((t - mu) / scale).tolist()]))))
+
+    if cdf(low) >= q:
+        return low
+    if cdf(high) <= q:
+        return high
+    lo, hi = low, high
+    while hi - lo > 1e-9 * (high - low):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if cdf(mid) < q else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def test_mixture_summary_quantiles_equal_each_bisected_alone():
+    """The 2n quantiles bisected side by side, erf skipped where it saturates: bit for bit each one's own bisection."""
+    from edge_runtime.acquire import Mixture
+    from edge_runtime.estimate import mixture_summary
+
+    rng = np.random.default_rng(11)
+    low, high = np.array([0.0, 0.1]), np.array([1e-3, 1.3])
+    for _ in range(60):
+        k = int(rng.integers(1, 60))
+        w = rng.dirichlet(np.full(k, 0.3))
+        means = low + rng.uniform(-0.05, 1.05, (k, 2)) * (high - low)
+        L = rng.normal(size=(k, 2, 2)) * (rng.uniform(1e-4, 0.2, (k, 1, 1)) * (high - low)[None, :, None])
+        covs = L @ L.transpose(0, 2, 1)
+        mix = Mixture(w, means, covs, np.ones(k, dtype=bool), 0.1)
+        out = mixture_summary(["a", "b"], ["u", "u"], mix, means.mean(axis=0), np.eye(2), low, high)
+        for i, name in enumerate(["a", "b"]):
+            sd = np.sqrt(np.clip(covs[:, i, i], 0.0, None))
+            assert out[name]["lo95"] == _quantile_alone(0.025, w, means[:, i], sd, low[i], high[i])
+            assert out[name]["hi95"] == _quantile_alone(0.975, w, means[:, i], sd, low[i], high[i])
