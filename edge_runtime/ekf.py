@@ -235,12 +235,46 @@ def adapt_q(state: FilterState, q: np.ndarray | None, cfg: FilterConfig) -> Filt
                 total = sum(window)
     if window:
         mean = total / cfg.window
-        w, V = np.linalg.eigh(0.5 * (mean + mean.T))
-        Q = (V * np.maximum(w, 0.0)) @ V.T  # the nearest PSD matrix: negative excess is no process noise
+        Q = _nearest_psd(mean)  # negative excess is no process noise
         Q.flat[:: Q.shape[0] + 1] = np.maximum(Q.diagonal(), cfg.q_floor)  # the diagonal floored
     else:
         Q = np.diag(np.maximum(cfg.q_floor, 0.0))  # an empty window: no excess, the zero matrix floored
     return state._replace(Q=Q, window=window, window_sum=total)
+
+
+def _nearest_psd(M: np.ndarray) -> np.ndarray:
+    """The nearest (Frobenius) positive semi-definite matrix to the symmetric part of M (n, n): V max(w, 0) V^T.
+
+    For n = 2 in closed form on Python floats (the default bundle's state; numpy's eigh was a third
+    of adapt_q): eigenvalues l = t/2 +- sqrt(((a - d)/2)^2 + b^2) (the smaller in magnitude as
+    det / the larger); both >= 0: the matrix itself; both <= 0: zero; else l_max v v^T, v its unit eigenvector.
+    """
+    if M.shape[0] != 2:
+        w, V = np.linalg.eigh(0.5 * (M + M.T))
+        return (V * np.maximum(w, 0.0)) @ V.T
+    (a, b01), (b10, d) = M.tolist()
+    b = 0.5 * (b01 + b10)
+    mid, rad = 0.5 * (a + d), math.hypot(0.5 * (a - d), b)
+    # the eigenvalue of the larger magnitude from mid +- rad (no cancellation), the other as det / it:
+    # mid + rad alone loses the small one's digits (one 6e-12 beside -3.6e-5: 1e-9 relative)
+    if not math.isfinite(mid + rad):
+        raise np.linalg.LinAlgError(f"process-noise window mean is not finite: {M.tolist()}")
+    big = mid + rad if mid >= 0.0 else mid - rad
+    if big == 0.0:
+        return np.zeros((2, 2))
+    small = (a * d - b * b) / big
+    top, low = (big, small) if big >= small else (small, big)
+    if low >= 0.0:
+        return np.array([[a, b], [b, d]])
+    if not top > 0.0:
+        return np.zeros((2, 2))
+    # the eigenvector of top: (b, top - a) and (top - d, b) both are; the longer one has the smaller rounding
+    u, v = (b, top - a) if abs(top - a) >= abs(top - d) else (top - d, b)
+    norm2 = u * u + v * v
+    if norm2 == 0.0:  # b = 0 and top = a = d: a multiple of the identity, handled above unless top <= 0
+        return np.array([[max(a, 0.0), 0.0], [0.0, max(d, 0.0)]])
+    f = top / norm2
+    return np.array([[f * u * u, f * u * v], [f * u * v, f * v * v]])
 
 
 def excess_correction(K: np.ndarray, y: np.ndarray, S: np.ndarray, H: np.ndarray, Q: np.ndarray) -> np.ndarray:
@@ -287,6 +321,33 @@ def _plus_noise(HPHt: np.ndarray, R: np.ndarray) -> np.ndarray:
     return 0.5 * (S + S.T)
 
 
+def _spd_solve(S: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, float]:
+    """(S^-1 B (m, k), log det S) for S (m, m) symmetric positive definite, B (m, k); LinAlgError if S is not.
+
+    Both from the Cholesky factor S = L L^T (L u = B, L^T x = u). For m = 2 (two probes' 1X, the
+    default bundle) on Python floats in closed form, l00 = sqrt(s00), l10 = s10 / l00, l11 =
+    sqrt(s11 - l10^2): numpy's factorisation, solve and log were ~15 us of the update on a 2x2
+    matrix, their wrappers' per-call cost. Otherwise numpy's (LU) solve and Cholesky factor.
+    """
+    if S.shape[0] == 2:
+        (s00, s01), (_, s11) = S.tolist()
+        if not s00 > 0.0:  # also NaN
+            raise np.linalg.LinAlgError("innovation covariance is not positive definite")
+        l00 = math.sqrt(s00)
+        l10 = s01 / l00
+        e = s11 - l10 * l10
+        if not e > 0.0:
+            raise np.linalg.LinAlgError("innovation covariance is not positive definite")
+        l11 = math.sqrt(e)
+        b0, b1 = B.tolist()
+        u0 = [v / l00 for v in b0]
+        x1 = [(v - l10 * u) / l11 / l11 for v, u in zip(b1, u0, strict=True)]
+        x0 = [(u - l10 * v) / l00 for u, v in zip(u0, x1, strict=True)]
+        return np.array([x0, x1]), 2.0 * (math.log(l00) + math.log(l11))
+    L = np.linalg.cholesky(S)
+    return np.linalg.solve(S, B), 2.0 * float(np.log(L.diagonal()).sum())
+
+
 def _noise_term(K: np.ndarray, R: np.ndarray) -> np.ndarray:
     """K R K^T for R (m, m) or its diagonal (m,): (K r) K^T is K R K^T term for term (R is zero off its diagonal)."""
     return (K * R) @ K.T if R.ndim == 1 else K @ R @ K.T
@@ -318,12 +379,12 @@ def _schmidt(state: FilterState, z, h, H, Hc, R, cfg: FilterConfig) -> _Gain:
         return _partial(state, y, Ha, Pa, R, cfg)
     PaHt = Pa @ Ha.T  # (n+p, m): cov(a, z); its first n rows are cov(x, z) = P H^T + C H_c^T
     S = _plus_noise(Ha @ PaHt, R)  # = H P H^T + H C H_c^T + H_c C^T H^T + H_c P_cc H_c^T + R
-    L = np.linalg.cholesky(S)  # S must be positive definite; its factor gives log det S
     # K^T = S^-1 (P H^T + C H_c^T)^T and S^-1 y from one solve with both right-hand sides
-    sol = np.linalg.solve(S, np.concatenate((PaHt[:n].T, y[:, None]), axis=1))
+    # (S must be positive definite; its Cholesky factor gives log det S)
+    sol, logdet = _spd_solve(S, np.concatenate((PaHt[:n].T, y[:, None]), axis=1))
     K = sol[:, :n].T  # (n, m)
     nis = float(y @ sol[:, n])
-    loglik = -0.5 * (nis + 2.0 * float(np.log(L.diagonal()).sum()) + m * _LOG_2PI)
+    loglik = -0.5 * (nis + logdet + m * _LOG_2PI)
     # Joseph form of the augmented covariance with gain [K; 0]: A = I - [K; 0] H_a, whose state
     # rows are A_x = [I - K H, -K H_c] and consider rows [0, I]; so [P^+, C^+] = A_x P_a A^T + [K R K^T, 0]:
     #   C^+ = (A_x P_a)[:, n:] = (I - K H) C - K H_c P_cc
@@ -358,11 +419,10 @@ def _partial(state: FilterState, y, Ha, Pa, R, cfg: FilterConfig) -> _Gain:
     eye, w = _partial_rows(n, Pa.shape[0] - n, cfg.consider_update)
     PaHt = Pa @ Ha.T  # (n+p, m): cov(a, z)
     S = _plus_noise(Ha @ PaHt, R)
-    L = np.linalg.cholesky(S)
-    sol = np.linalg.solve(S, np.concatenate((PaHt.T, y[:, None]), axis=1))
+    sol, logdet = _spd_solve(S, np.concatenate((PaHt.T, y[:, None]), axis=1))
     Ka = sol[:, :-1].T  # (n+p, m): the augmented system's optimal gain [K; K_c]
     nis = float(y @ sol[:, -1])
-    loglik = -0.5 * (nis + 2.0 * float(np.log(L.diagonal()).sum()) + m * _LOG_2PI)
+    loglik = -0.5 * (nis + logdet + m * _LOG_2PI)
     Kp = Ka if cfg.consider_update == 1.0 else Ka * w  # K' = [K; beta K_c]
     A = eye - Kp @ Ha
     Pa_new = A @ Pa @ A.T + _noise_term(Kp, R)

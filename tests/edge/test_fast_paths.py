@@ -122,3 +122,50 @@ def test_mixture_summary_quantiles_equal_each_bisected_alone():
             sd = np.sqrt(np.clip(covs[:, i, i], 0.0, None))
             assert out[name]["lo95"] == _quantile_alone(0.025, w, means[:, i], sd, low[i], high[i])
             assert out[name]["hi95"] == _quantile_alone(0.975, w, means[:, i], sd, low[i], high[i])
+
+
+def _spd2(rng: np.random.Generator) -> np.ndarray:
+    """A 2x2 symmetric positive definite matrix, condition number up to ~1e8, scale 1e-6..1e6."""
+    V = np.linalg.qr(rng.normal(size=(2, 2)))[0]
+    w = 10.0 ** rng.uniform(-6, 6) * np.array([1.0, 10.0 ** -rng.uniform(0, 8)])
+    S = (V * w) @ V.T
+    return 0.5 * (S + S.T)
+
+
+def test_two_by_two_spd_solve_equals_numpy():
+    from edge_runtime.ekf import _spd_solve
+
+    rng = np.random.default_rng(21)
+    for _ in range(2000):
+        S = _spd2(rng)
+        B = rng.normal(size=(2, 5)) * 10.0 ** rng.uniform(-3, 3)
+        x, logdet = _spd_solve(S, B)
+        ref = np.linalg.solve(S, B)
+        cond = np.linalg.cond(S)
+        np.testing.assert_allclose(x, ref, rtol=0, atol=1e-15 * cond * np.abs(ref).max())
+        # against the factor numpy's Cholesky gives (what the update used before): both lose cond * eps
+        ref_logdet = 2.0 * float(np.log(np.linalg.cholesky(S).diagonal()).sum())
+        assert logdet == pytest.approx(ref_logdet, rel=1e-14, abs=1e-15 * cond)
+    for bad in (np.array([[1.0, 2.0], [2.0, 1.0]]), np.array([[0.0, 0.0], [0.0, 1.0]]), np.full((2, 2), np.nan)):
+        with pytest.raises(np.linalg.LinAlgError):
+            _spd_solve(bad, np.ones((2, 1)))
+
+
+def test_two_by_two_nearest_psd_equals_the_eigendecomposition():
+    from edge_runtime.ekf import _nearest_psd
+
+    rng = np.random.default_rng(22)
+    # the window means of the growth scenario: one eigenvalue 6e-12 beside -3.6e-5 (mid + rad alone lost 1e-9 of it)
+    cases = [np.array([[2.28590098e-12, 1.12719827e-08], [1.12719827e-08, -3.58822838e-05]]),
+             np.zeros((2, 2)), np.diag([1.0, -1.0]), np.diag([-1.0, 1.0]), np.diag([2.0, 2.0]), -np.eye(2)]
+    for _ in range(3000):
+        V = np.linalg.qr(rng.normal(size=(2, 2)))[0]
+        w = rng.choice([-1.0, 1.0], 2) * 10.0 ** rng.uniform(-14, -4, 2)
+        M = (V * w) @ V.T
+        cases.append(M + rng.normal(size=(2, 2)) * 1e-18 * np.abs(M).max())  # not quite symmetric, as a sum is
+    for M in cases:
+        w, V = np.linalg.eigh(0.5 * (M + M.T))
+        ref = (V * np.maximum(w, 0.0)) @ V.T
+        np.testing.assert_allclose(_nearest_psd(M), ref, rtol=0, atol=1e-14 * max(np.abs(w).max(), 1e-300))
+    with pytest.raises(np.linalg.LinAlgError):
+        _nearest_psd(np.full((2, 2), np.nan))
