@@ -170,10 +170,14 @@ def _cell(gs: GridState, grid: Grid, *,
     b = ((Sgr - gamma[..., None] * Ssg * Ssr[..., None]) / sensor_var).sum(axis=1)
     c = ((Srr - gamma * Ssr**2) / sensor_var + np.log1p(Sss / sensor_var)).sum(axis=1)
     M = A + np.diag(1.0 / d)  # (g, n, n): A + D^-1
-    L = np.linalg.cholesky(M)
-    off = np.linalg.solve(M, b[..., None])[..., 0]
-    # log det(I + D A) = log det(D) + log det(A + D^-1)
-    logdet = np.log(d).sum() + 2.0 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1)
+    if n == 2:
+        off, half_logdet, cov_2 = _solve_2x2(M, b, moments)
+        logdet = np.log(d).sum() + 2.0 * half_logdet
+    else:
+        L = np.linalg.cholesky(M)
+        off = np.linalg.solve(M, b[..., None])[..., 0]
+        # log det(I + D A) = log det(D) + log det(A + D^-1)
+        logdet = np.log(d).sum() + 2.0 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1)
     values = -0.5 * (c - np.einsum("gi,gi->g", b, off) + logdet)
     if every and not moments:
         return values, None, None
@@ -182,7 +186,7 @@ def _cell(gs: GridState, grid: Grid, *,
         loglik[idx] = values
     if not moments:
         return loglik, None, None
-    cov_g = np.linalg.solve(M, np.broadcast_to(np.eye(n), M.shape))
+    cov_g = cov_2 if n == 2 else np.linalg.solve(M, np.broadcast_to(np.eye(n), M.shape))
     if every:
         return loglik, off, cov_g
     offset = np.zeros((G, n))
@@ -190,6 +194,36 @@ def _cell(gs: GridState, grid: Grid, *,
     offset[idx] = off
     cov[idx] = cov_g
     return loglik, offset, cov
+
+
+def _solve_2x2(M: np.ndarray, b: np.ndarray, inverse: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(M^-1 b (g, 2), log det(M) / 2 (g,), M^-1 (g, 2, 2) or None) for g symmetric positive definite 2x2
+    matrices M (g, 2, 2) and b (g, 2); LinAlgError when one is not positive definite.
+
+    From each Cholesky factor L (l00 = sqrt(m00), l10 = m10 / l00, l11 = sqrt(m11 - l10^2)), in
+    closed form over all g at once: a two-state grid's cells (the default bundle's) are 2x2, where
+    numpy's batched factorisation and two solves cost ~6x these elementwise operations on 1024 cells.
+    M^-1 = L^-T L^-1 (``inverse``: the cells' covariances).
+    """
+    m00, m10, m11 = M[:, 0, 0], M[:, 1, 0], M[:, 1, 1]  # the lower triangle, as numpy's Cholesky reads it
+    with np.errstate(invalid="ignore"):
+        l00 = np.sqrt(m00)
+        l10 = m10 / l00
+        e = m11 - l10 * l10
+        l11 = np.sqrt(e)
+    if not (np.all(m00 > 0.0) and np.all(e > 0.0)):  # NaN fails too
+        raise np.linalg.LinAlgError("a grid cell's A + D^-1 is not positive definite")
+    u0 = b[:, 0] / l00
+    x1 = (b[:, 1] - l10 * u0) / l11 / l11
+    x0 = (u0 - l10 * x1) / l00
+    half_logdet = np.log(l00 * l11)
+    if not inverse:
+        return np.stack((x0, x1), axis=1), half_logdet, None
+    i00, i11 = 1.0 / l00, 1.0 / l11
+    i10 = -l10 * i00 * i11  # L^-1 = [[i00, 0], [i10, i11]]
+    c01 = i10 * i11
+    cov = np.stack((i00 * i00 + i10 * i10, c01, c01, i11 * i11), axis=1).reshape(-1, 2, 2)
+    return np.stack((x0, x1), axis=1), half_logdet, cov
 
 
 def _with_neighbours(active: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:

@@ -169,3 +169,25 @@ def test_two_by_two_nearest_psd_equals_the_eigendecomposition():
         np.testing.assert_allclose(_nearest_psd(M), ref, rtol=0, atol=1e-14 * max(np.abs(w).max(), 1e-300))
     with pytest.raises(np.linalg.LinAlgError):
         _nearest_psd(np.full((2, 2), np.nan))
+
+
+def test_grid_cells_2x2_solve_equals_numpy():
+    from edge_runtime.acquire import _solve_2x2
+
+    rng = np.random.default_rng(23)
+    M = np.stack([_spd2(rng) for _ in range(3000)])
+    b = rng.normal(size=(3000, 2)) * 10.0 ** rng.uniform(-3, 3, (3000, 1))
+    off, half_logdet, cov = _solve_2x2(M, b, True)
+    cond = np.linalg.cond(M)
+    ref = np.linalg.solve(M, b[..., None])[..., 0]
+    scale = np.abs(ref).max(axis=1)
+    assert np.all(np.abs(off - ref).max(axis=1) <= 1e-15 * cond * scale)
+    ref_cov = np.linalg.solve(M, np.broadcast_to(np.eye(2), M.shape))
+    assert np.all(np.abs(cov - ref_cov).max(axis=(1, 2)) <= 1e-15 * cond * np.abs(ref_cov).max(axis=(1, 2)))
+    ref_half = np.log(np.diagonal(np.linalg.cholesky(M), axis1=1, axis2=2)).sum(axis=1)
+    assert np.all(np.abs(half_logdet - ref_half) <= 1e-14 * np.abs(ref_half) + 1e-15 * cond)
+    assert _solve_2x2(M, b, False)[2] is None
+    bad = M.copy()
+    bad[7] = [[1.0, 2.0], [2.0, 1.0]]
+    with pytest.raises(np.linalg.LinAlgError):
+        _solve_2x2(bad, b, False)
