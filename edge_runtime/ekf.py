@@ -143,6 +143,12 @@ class FilterConfig:
         if not 0.0 <= self.consider_update <= 1.0:
             raise ValueError(f"consider_update={self.consider_update} must lie in [0, 1]")
 
+    @functools.cached_property
+    def bounds(self) -> list[tuple[float, float]]:
+        """[(low_i, high_i)] as Python floats: the per-update domain check on n values (built once)."""
+        return list(zip(np.asarray(self.low, dtype=float).tolist(), np.asarray(self.high, dtype=float).tolist(),
+                        strict=True))
+
     def gate(self, m: int) -> float:
         """NIS above which an innovation of m components is an outlier (inf when gating is off)."""
         return math.inf if self.gate_prob >= 1.0 else chi2_ppf(self.gate_prob, m)  # cached there
@@ -321,6 +327,13 @@ def _plus_noise(HPHt: np.ndarray, R: np.ndarray) -> np.ndarray:
     return 0.5 * (S + S.T)
 
 
+def _clip(x: np.ndarray, cfg: FilterConfig) -> tuple[np.ndarray, bool]:
+    """(x (n,) clipped into [low, high], whether it had to be): checked on Python floats, clipped only then."""
+    if not any(v < lo or v > hi for v, (lo, hi) in zip(x.tolist(), cfg.bounds, strict=True)):
+        return x, False
+    return np.minimum(np.maximum(x, cfg.low), cfg.high), True  # np.clip's result, without its overhead
+
+
 def _spd_solve(S: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, float]:
     """(S^-1 B (m, k), log det S) for S (m, m) symmetric positive definite, B (m, k); LinAlgError if S is not.
 
@@ -393,9 +406,7 @@ def _schmidt(state: FilterState, z, h, H, Hc, R, cfg: FilterConfig) -> _Gain:
     AP = Ax @ Pa
     C_new = AP[:, n:]
     P_new = AP @ Ax.T + _noise_term(K, R)
-    x_new = x + K @ y
-    clipped = bool(((x_new < cfg.low) | (x_new > cfg.high)).any())
-    x_new = np.minimum(np.maximum(x_new, cfg.low), cfg.high)  # np.clip's result, without its overhead
+    x_new, clipped = _clip(x + K @ y, cfg)
     return _Gain(K, x_new, 0.5 * (P_new + P_new.T), C_new, y, S, nis, loglik, clipped)
 
 
@@ -428,9 +439,7 @@ def _partial(state: FilterState, y, Ha, Pa, R, cfg: FilterConfig) -> _Gain:
     Pa_new = A @ Pa @ A.T + _noise_term(Kp, R)
     Pa_new = 0.5 * (Pa_new + Pa_new.T)
     corr = Kp @ y
-    x_new = state.x + corr[:n]
-    clipped = bool(((x_new < cfg.low) | (x_new > cfg.high)).any())
-    x_new = np.minimum(np.maximum(x_new, cfg.low), cfg.high)
+    x_new, clipped = _clip(state.x + corr[:n], cfg)
     dc = corr[n:] if state.dc is None else state.dc + corr[n:]  # dc^- = 0 when the state has none yet
     return _Gain(Ka[:n], x_new, Pa_new[:n, :n], Pa_new[:n, n:], y, S, nis, loglik, clipped, dc, Pa_new[n:, n:])
 

@@ -205,8 +205,10 @@ def track(
     run's frames instead (module docstring).
     """
     rival = state.rival
-    main, result = _track_one(state._replace(rival=None, rival_llr=0.0, rival_frames=0), z, speed_rad_s, model,
-                              cfg, predict_only, max_iter)
+    # the main hypothesis without its rival (a state without one is that already: no copy)
+    bare = state if rival is None and state.rival_llr == 0.0 and state.rival_frames == 0 else \
+        state._replace(rival=None, rival_llr=0.0, rival_frames=0)
+    main, result = _track_one(bare, z, speed_rad_s, model, cfg, predict_only, max_iter)
     if rival is None:
         if ((restart is None and not grid_restart) or result.info is None or result.info.updated
                 or len(main.pending) < RESTART_RUN):
