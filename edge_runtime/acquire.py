@@ -60,6 +60,7 @@ reports the whole grid mixture instead (docs/edge.md, "Ambiguous frames").
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
@@ -138,8 +139,12 @@ class Mixture(NamedTuple):
     """Posterior mass outside the basin, 0-1."""
 
 
+@functools.lru_cache(maxsize=8)
 def make_grid(model: SurrogateModel, max_points: int = MAX_POINTS) -> Grid:
-    """The largest regular grid over the model's state domain with <= max_points points (>= 3 per axis)."""
+    """The largest regular grid over the model's state domain with <= max_points points (>= 3 per axis).
+
+    One Grid object per model (cached; never modified): the pipeline and the tracker share it, so
+    ``grid_mixture`` knows a grid it has just been asked about."""
     n = model.n
     k = max(3, int(np.floor(max_points ** (1.0 / n) + 1e-9)))
     axes = [np.linspace(lo, hi, k) for lo, hi in zip(model.low, model.high, strict=True)]
@@ -309,8 +314,23 @@ def grid_steps(gs: GridState | None, zs: np.ndarray, speeds, model: SurrogateMod
     return out._replace(loglik=np.where(keep, loglik, -np.inf), active=keep)
 
 
+_last_mixture: list[tuple[GridState, Grid, Mixture]] = []
+"""The last (grid state, grid, mixture) of ``grid_mixture``: a mode check's grid is asked for by the
+tracker (its basin's moments) and then by the pipeline (its ambiguity) on the same frame."""
+
+
 def grid_mixture(gs: GridState, grid: Grid) -> Mixture:
-    """The grid posterior as a mixture, its most probable point's basin and the mass outside it."""
+    """The grid posterior as a mixture, its most probable point's basin and the mass outside it.
+
+    The same objects as the last call (states are never modified in place) give its result again."""
+    if _last_mixture and _last_mixture[0][0] is gs and _last_mixture[0][1] is grid:
+        return _last_mixture[0][2]
+    mix = _grid_mixture(gs, grid)
+    _last_mixture[:] = [(gs, grid, mix)]
+    return mix
+
+
+def _grid_mixture(gs: GridState, grid: Grid) -> Mixture:
     loglik, offset, cov = _cell(gs, grid)
     w = np.exp(loglik - loglik.max())
     w = w / w.sum()
