@@ -244,6 +244,23 @@ def _with_neighbours(active: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     return need.reshape(-1)
 
 
+def _gradients(f: np.ndarray, spacing: np.ndarray) -> list[np.ndarray]:
+    """np.gradient of f (K, *shape, m) along axes 1..n, spacing (n,): central differences inside, one-sided
+    at the edges; the same operations as np.gradient's uniform-spacing case, without its per-axis set-up."""
+    out = []
+    for a, h in enumerate(spacing.tolist(), start=1):
+        g = np.empty_like(f)
+        inner, up, down = [slice(None)] * f.ndim, [slice(None)] * f.ndim, [slice(None)] * f.ndim
+        inner[a], up[a], down[a] = slice(1, -1), slice(2, None), slice(None, -2)
+        g[tuple(inner)] = (f[tuple(up)] - f[tuple(down)]) / (2.0 * h)
+        first, second, last, before = ([slice(None)] * f.ndim for _ in range(4))
+        first[a], second[a], last[a], before[a] = 0, 1, -1, -2
+        g[tuple(first)] = (f[tuple(second)] - f[tuple(first)]) / h
+        g[tuple(last)] = (f[tuple(last)] - f[tuple(before)]) / h
+        out.append(g)
+    return out
+
+
 def grid_step(gs: GridState | None, z: np.ndarray, speed: float, model: SurrogateModel, grid: Grid,
               sensor_var: float, *, prune_nats: float = PRUNE_NATS) -> GridState:
     """Add one frame's statistics (z (m,) um at speed rad/s) to every active grid point; loglik updated.
@@ -286,8 +303,7 @@ def grid_steps(gs: GridState | None, zs: np.ndarray, speeds, model: SurrogateMod
         mean[:, rows] = mean_r
         var = np.zeros((K, G, m))
         var[:, rows] = var_r
-    grads = np.gradient(mean.reshape(K, *grid.shape, m), *grid.spacing, axis=tuple(range(1, n + 1)))
-    grads = grads if isinstance(grads, list | tuple) else [grads]
+    grads = _gradients(mean.reshape(K, *grid.shape, m), grid.spacing)
     # (K, g, m, n): dh/dx of every frame at every active point
     Gk = np.stack([g.reshape(K, -1, m) if every else g.reshape(K, -1, m)[:, idx] for g in grads], axis=-1)
     mean_a, var_a = (mean, var) if every else (mean[:, idx], var[:, idx])

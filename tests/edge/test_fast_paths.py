@@ -191,3 +191,16 @@ def test_grid_cells_2x2_solve_equals_numpy():
     bad[7] = [[1.0, 2.0], [2.0, 1.0]]
     with pytest.raises(np.linalg.LinAlgError):
         _solve_2x2(bad, b, False)
+
+
+def test_grid_gradients_equal_np_gradient():
+    from edge_runtime.acquire import _gradients
+
+    rng = np.random.default_rng(24)
+    for shape in [(3, 32, 32, 2), (1, 5, 5, 5, 5, 8), (2, 3, 3, 1)]:
+        f = rng.normal(size=shape)
+        f[0, 1] = np.nan  # the grid's points not evaluated are NaN
+        spacing = rng.uniform(0.01, 2.0, len(shape) - 2)
+        ref = np.gradient(f, *spacing, axis=tuple(range(1, len(shape) - 1)))
+        for g, r in zip(_gradients(f, spacing), ref if isinstance(ref, list | tuple) else [ref], strict=True):
+            np.testing.assert_array_equal(g, r)
