@@ -463,8 +463,16 @@ def update(
 
 
 def _steps(x: np.ndarray, ref: np.ndarray, std: list[float]) -> float:
-    """max_i |x_i - ref_i| / std_i: the largest component of a step, in standard deviations."""
-    return max(abs(a - b) / s for a, b, s in zip(x.tolist(), ref.tolist(), std, strict=True))
+    """max_i |x_i - ref_i| / std_i: the largest component of a step, in standard deviations (NaN if one is,
+    as numpy's max gives)."""
+    top = 0.0
+    for a, b, s in zip(x.tolist(), ref.tolist(), std, strict=True):
+        v = abs(a - b) / s
+        if v > top or v != v:
+            top = v
+        if top != top:
+            break
+    return top
 
 
 def iterated_update(
