@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import bisect
 import math
+import operator
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -286,7 +287,7 @@ class SurrogateModel:
         src[:, self._idx_speed] = 3 * n
         if p:
             src[:, self._idx_consider] = 3 * n + 1 + np.arange(rows * p).reshape(rows, p)
-        self._fill_src: list[int] = src.ravel().tolist()
+        self._fill = operator.itemgetter(*src.ravel().tolist())  # v -> the stencil's entries, in one C call
         self._consider_values: list[float] = C.ravel().tolist()
         # Python-float copies of the domain for evaluate()'s per-frame step arithmetic (n values)
         self._x_step_list, self._low_list = self._x_step.tolist(), self.low.tolist()
@@ -319,8 +320,9 @@ class SurrogateModel:
         K = len(speeds)
         R = self._stencil.shape[0]
         # every entry of the K stencils from v (_stencil_template), rounded to float32 in one conversion
-        values = [xs + hi_x + lo_x + [float(w)] + self._consider_values for w in speeds]
-        rows = np.array([v[i] for v in values for i in self._fill_src], dtype=np.float32).reshape(K * R, -1)
+        head = xs + hi_x + lo_x
+        rows = np.array([self._fill(head + [float(w)] + self._consider_values) for w in speeds],
+                        dtype=np.float32).reshape(K * R, -1)
         mean32, var32 = self.bundle.session.run(self._onnx_out, {self._onnx_in: rows})
         mean = mean32.astype(np.float64).reshape(K, R, -1)
         centre = var32[::R].tolist()  # (K, m): the variance used is the centre row's
