@@ -149,6 +149,11 @@ class FilterConfig:
         return list(zip(np.asarray(self.low, dtype=float).tolist(), np.asarray(self.high, dtype=float).tolist(),
                         strict=True))
 
+    @functools.cached_property
+    def floor_values(self) -> list[float]:
+        """``q_floor`` as Python floats (built once)."""
+        return np.asarray(self.q_floor, dtype=float).tolist()
+
     def gate(self, m: int) -> float:
         """NIS above which an innovation of m components is an outlier (inf when gating is off)."""
         return math.inf if self.gate_prob >= 1.0 else chi2_ppf(self.gate_prob, m)  # cached there
@@ -241,8 +246,13 @@ def adapt_q(state: FilterState, q: np.ndarray | None, cfg: FilterConfig) -> Filt
                 total = sum(window)
     if window:
         mean = total / cfg.window
-        Q = _nearest_psd(mean)  # negative excess is no process noise
-        Q.flat[:: Q.shape[0] + 1] = np.maximum(Q.diagonal(), cfg.q_floor)  # the diagonal floored
+        if mean.shape[0] == 2:  # Python floats end to end: the same values as the general lines below
+            q00, q01, q11 = _psd_2x2(mean)  # negative excess is no process noise
+            f0, f1 = cfg.floor_values
+            Q = np.array([[max(q00, f0), q01], [q01, max(q11, f1)]])  # the diagonal floored
+        else:
+            Q = _nearest_psd(mean)  # negative excess is no process noise
+            Q.flat[:: Q.shape[0] + 1] = np.maximum(Q.diagonal(), cfg.q_floor)  # the diagonal floored
     else:
         Q = np.diag(np.maximum(cfg.q_floor, 0.0))  # an empty window: no excess, the zero matrix floored
     return state._replace(Q=Q, window=window, window_sum=total)
@@ -258,6 +268,12 @@ def _nearest_psd(M: np.ndarray) -> np.ndarray:
     if M.shape[0] != 2:
         w, V = np.linalg.eigh(0.5 * (M + M.T))
         return (V * np.maximum(w, 0.0)) @ V.T
+    q00, q01, q11 = _psd_2x2(M)
+    return np.array([[q00, q01], [q01, q11]])
+
+
+def _psd_2x2(M: np.ndarray) -> tuple[float, float, float]:
+    """:func:`_nearest_psd` of a 2x2 M as its entries (q00, q01, q11), Python floats."""
     (a, b01), (b10, d) = M.tolist()
     b = 0.5 * (b01 + b10)
     mid, rad = 0.5 * (a + d), math.hypot(0.5 * (a - d), b)
@@ -267,26 +283,26 @@ def _nearest_psd(M: np.ndarray) -> np.ndarray:
         raise np.linalg.LinAlgError(f"process-noise window mean is not finite: {M.tolist()}")
     big = mid + rad if mid >= 0.0 else mid - rad
     if big == 0.0:
-        return np.zeros((2, 2))
+        return 0.0, 0.0, 0.0
     small = (a * d - b * b) / big
     top, low = (big, small) if big >= small else (small, big)
     if low >= 0.0:
-        return np.array([[a, b], [b, d]])
+        return a, b, d
     if not top > 0.0:
-        return np.zeros((2, 2))
+        return 0.0, 0.0, 0.0
     # the eigenvector of top: (b, top - a) and (top - d, b) both are; the longer one has the smaller rounding
     u, v = (b, top - a) if abs(top - a) >= abs(top - d) else (top - d, b)
     norm2 = u * u + v * v
     if norm2 == 0.0:  # b = 0 and top = a = d: a multiple of the identity, handled above unless top <= 0
-        return np.array([[max(a, 0.0), 0.0], [0.0, max(d, 0.0)]])
+        return max(a, 0.0), 0.0, max(d, 0.0)
     f = top / norm2
-    return np.array([[f * u * u, f * u * v], [f * u * v, f * v * v]])
+    return f * u * u, f * u * v, f * v * v
 
 
 def excess_correction(K: np.ndarray, y: np.ndarray, S: np.ndarray, H: np.ndarray, Q: np.ndarray) -> np.ndarray:
     """q = K (y y^T - S0) K^T with S0 = S - H Q H^T: the correction's excess over the prior's (n, n)."""
     S0 = S - H @ Q @ H.T
-    return K @ (np.outer(y, y) - S0) @ K.T
+    return K @ (y[:, None] * y[None, :] - S0) @ K.T  # y y^T: np.outer's products, without its reshapes
 
 
 class _Gain(NamedTuple):

@@ -204,3 +204,23 @@ def test_grid_gradients_equal_np_gradient():
         ref = np.gradient(f, *spacing, axis=tuple(range(1, len(shape) - 1)))
         for g, r in zip(_gradients(f, spacing), ref if isinstance(ref, list | tuple) else [ref], strict=True):
             np.testing.assert_array_equal(g, r)
+
+
+def test_two_state_adapt_q_equals_the_eigendecomposition_floored():
+    from edge_runtime.ekf import FilterConfig, adapt_q, initial_state
+
+    rng = np.random.default_rng(25)
+    floor = np.array([1e-12, 4e-6])
+    cfg = FilterConfig(np.zeros(2), np.ones(2), floor, np.zeros((2, 1)), 1.0, window=4)
+    state = initial_state(np.zeros(2), np.eye(2), 1, floor)
+    terms = []
+    for _ in range(300):
+        A = rng.normal(size=(2, 2)) * 10.0 ** rng.uniform(-7, -2)
+        q = A @ A.T - rng.uniform(0, 2) * np.diag(np.diag(A @ A.T))
+        state = adapt_q(state, q, cfg)
+        terms.append(q)
+        mean = sum(terms[-4:]) / 4
+        w, V = np.linalg.eigh(0.5 * (mean + mean.T))
+        Q = (V * np.maximum(w, 0.0)) @ V.T
+        np.fill_diagonal(Q, np.maximum(np.diag(Q), floor))
+        np.testing.assert_allclose(state.Q, Q, rtol=0, atol=1e-14 * max(np.abs(w).max(), floor.max()))
