@@ -330,19 +330,21 @@ def grid_steps(gs: GridState | None, zs: np.ndarray, speeds, model: SurrogateMod
     return out._replace(loglik=np.where(keep, loglik, -np.inf), active=keep)
 
 
-_last_mixture: list[tuple[GridState, Grid, Mixture]] = []
+_last_mixture: list[tuple[GridState, Grid, Mixture] | None] = [None]
 """The last (grid state, grid, mixture) of ``grid_mixture``: a mode check's grid is asked for by the
-tracker (its basin's moments) and then by the pipeline (its ambiguity) on the same frame."""
+tracker (its basin's moments) and then by the pipeline (its ambiguity) on the same frame. One
+entry, read and replaced as a whole (one reference: a thread sees the old or the new one)."""
 
 
 def grid_mixture(gs: GridState, grid: Grid) -> Mixture:
     """The grid posterior as a mixture, its most probable point's basin and the mass outside it.
 
     The same objects as the last call (states are never modified in place) give its result again."""
-    if _last_mixture and _last_mixture[0][0] is gs and _last_mixture[0][1] is grid:
-        return _last_mixture[0][2]
+    last = _last_mixture[0]
+    if last is not None and last[0] is gs and last[1] is grid:
+        return last[2]
     mix = _grid_mixture(gs, grid)
-    _last_mixture[:] = [(gs, grid, mix)]
+    _last_mixture[0] = (gs, grid, mix)
     return mix
 
 
