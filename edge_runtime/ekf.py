@@ -335,8 +335,8 @@ def _plus_noise(HPHt: np.ndarray, R: np.ndarray) -> np.ndarray:
     change nothing), and symmetrising first leaves the diagonal as it is (0.5 (d + d) = d), so
     this is what ``0.5 (S + S^T)`` of ``H_a P_a H_a^T + R`` gives, bit for bit, in fewer calls.
     """
-    S = 0.5 * (HPHt + HPHt.T)
     if R.ndim == 1:
+        S = 0.5 * (HPHt + HPHt.T)
         S.flat[:: S.shape[0] + 1] += R
         return S
     S = HPHt + R
