@@ -60,6 +60,7 @@ reports the whole grid mixture instead (docs/edge.md, "Ambiguous frames").
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
@@ -138,8 +139,12 @@ class Mixture(NamedTuple):
     """Posterior mass outside the basin, 0-1."""
 
 
+@functools.lru_cache(maxsize=8)
 def make_grid(model: SurrogateModel, max_points: int = MAX_POINTS) -> Grid:
-    """The largest regular grid over the model's state domain with <= max_points points (>= 3 per axis)."""
+    """The largest regular grid over the model's state domain with <= max_points points (>= 3 per axis).
+
+    One Grid object per model (cached; never modified): the pipeline and the tracker share it, so
+    ``grid_mixture`` knows a grid it has just been asked about."""
     n = model.n
     k = max(3, int(np.floor(max_points ** (1.0 / n) + 1e-9)))
     axes = [np.linspace(lo, hi, k) for lo, hi in zip(model.low, model.high, strict=True)]
@@ -170,10 +175,14 @@ def _cell(gs: GridState, grid: Grid, *,
     b = ((Sgr - gamma[..., None] * Ssg * Ssr[..., None]) / sensor_var).sum(axis=1)
     c = ((Srr - gamma * Ssr**2) / sensor_var + np.log1p(Sss / sensor_var)).sum(axis=1)
     M = A + np.diag(1.0 / d)  # (g, n, n): A + D^-1
-    L = np.linalg.cholesky(M)
-    off = np.linalg.solve(M, b[..., None])[..., 0]
-    # log det(I + D A) = log det(D) + log det(A + D^-1)
-    logdet = np.log(d).sum() + 2.0 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1)
+    if n == 2:
+        off, half_logdet, cov_2 = _solve_2x2(M, b, moments)
+        logdet = np.log(d).sum() + 2.0 * half_logdet
+    else:
+        L = np.linalg.cholesky(M)
+        off = np.linalg.solve(M, b[..., None])[..., 0]
+        # log det(I + D A) = log det(D) + log det(A + D^-1)
+        logdet = np.log(d).sum() + 2.0 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1)
     values = -0.5 * (c - np.einsum("gi,gi->g", b, off) + logdet)
     if every and not moments:
         return values, None, None
@@ -182,7 +191,7 @@ def _cell(gs: GridState, grid: Grid, *,
         loglik[idx] = values
     if not moments:
         return loglik, None, None
-    cov_g = np.linalg.solve(M, np.broadcast_to(np.eye(n), M.shape))
+    cov_g = cov_2 if n == 2 else np.linalg.solve(M, np.broadcast_to(np.eye(n), M.shape))
     if every:
         return loglik, off, cov_g
     offset = np.zeros((G, n))
@@ -190,6 +199,36 @@ def _cell(gs: GridState, grid: Grid, *,
     offset[idx] = off
     cov[idx] = cov_g
     return loglik, offset, cov
+
+
+def _solve_2x2(M: np.ndarray, b: np.ndarray, inverse: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(M^-1 b (g, 2), log det(M) / 2 (g,), M^-1 (g, 2, 2) or None) for g symmetric positive definite 2x2
+    matrices M (g, 2, 2) and b (g, 2); LinAlgError when one is not positive definite.
+
+    From each Cholesky factor L (l00 = sqrt(m00), l10 = m10 / l00, l11 = sqrt(m11 - l10^2)), in
+    closed form over all g at once: a two-state grid's cells (the default bundle's) are 2x2, where
+    numpy's batched factorisation and two solves cost ~6x these elementwise operations on 1024 cells.
+    M^-1 = L^-T L^-1 (``inverse``: the cells' covariances).
+    """
+    m00, m10, m11 = M[:, 0, 0], M[:, 1, 0], M[:, 1, 1]  # the lower triangle, as numpy's Cholesky reads it
+    with np.errstate(invalid="ignore"):
+        l00 = np.sqrt(m00)
+        l10 = m10 / l00
+        e = m11 - l10 * l10
+        l11 = np.sqrt(e)
+    if not (np.all(m00 > 0.0) and np.all(e > 0.0)):  # NaN fails too
+        raise np.linalg.LinAlgError("a grid cell's A + D^-1 is not positive definite")
+    u0 = b[:, 0] / l00
+    x1 = (b[:, 1] - l10 * u0) / l11 / l11
+    x0 = (u0 - l10 * x1) / l00
+    half_logdet = np.log(l00 * l11)
+    if not inverse:
+        return np.stack((x0, x1), axis=1), half_logdet, None
+    i00, i11 = 1.0 / l00, 1.0 / l11
+    i10 = -l10 * i00 * i11  # L^-1 = [[i00, 0], [i10, i11]]
+    c01 = i10 * i11
+    cov = np.stack((i00 * i00 + i10 * i10, c01, c01, i11 * i11), axis=1).reshape(-1, 2, 2)
+    return np.stack((x0, x1), axis=1), half_logdet, cov
 
 
 def _with_neighbours(active: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
@@ -203,6 +242,23 @@ def _with_neighbours(active: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
         need[tuple(lead)] |= cube[tuple(lag)]
         need[tuple(lag)] |= cube[tuple(lead)]
     return need.reshape(-1)
+
+
+def _gradients(f: np.ndarray, spacing: np.ndarray) -> list[np.ndarray]:
+    """np.gradient of f (K, *shape, m) along axes 1..n, spacing (n,): central differences inside, one-sided
+    at the edges; the same operations as np.gradient's uniform-spacing case, without its per-axis set-up."""
+    out = []
+    for a, h in enumerate(spacing.tolist(), start=1):
+        g = np.empty_like(f)
+        inner, up, down = [slice(None)] * f.ndim, [slice(None)] * f.ndim, [slice(None)] * f.ndim
+        inner[a], up[a], down[a] = slice(1, -1), slice(2, None), slice(None, -2)
+        g[tuple(inner)] = (f[tuple(up)] - f[tuple(down)]) / (2.0 * h)
+        first, second, last, before = ([slice(None)] * f.ndim for _ in range(4))
+        first[a], second[a], last[a], before[a] = 0, 1, -1, -2
+        g[tuple(first)] = (f[tuple(second)] - f[tuple(first)]) / h
+        g[tuple(last)] = (f[tuple(last)] - f[tuple(before)]) / h
+        out.append(g)
+    return out
 
 
 def grid_step(gs: GridState | None, z: np.ndarray, speed: float, model: SurrogateModel, grid: Grid,
@@ -247,8 +303,7 @@ def grid_steps(gs: GridState | None, zs: np.ndarray, speeds, model: SurrogateMod
         mean[:, rows] = mean_r
         var = np.zeros((K, G, m))
         var[:, rows] = var_r
-    grads = np.gradient(mean.reshape(K, *grid.shape, m), *grid.spacing, axis=tuple(range(1, n + 1)))
-    grads = grads if isinstance(grads, list | tuple) else [grads]
+    grads = _gradients(mean.reshape(K, *grid.shape, m), grid.spacing)
     # (K, g, m, n): dh/dx of every frame at every active point
     Gk = np.stack([g.reshape(K, -1, m) if every else g.reshape(K, -1, m)[:, idx] for g in grads], axis=-1)
     mean_a, var_a = (mean, var) if every else (mean[:, idx], var[:, idx])
@@ -275,8 +330,25 @@ def grid_steps(gs: GridState | None, zs: np.ndarray, speeds, model: SurrogateMod
     return out._replace(loglik=np.where(keep, loglik, -np.inf), active=keep)
 
 
+_last_mixture: list[tuple[GridState, Grid, Mixture] | None] = [None]
+"""The last (grid state, grid, mixture) of ``grid_mixture``: a mode check's grid is asked for by the
+tracker (its basin's moments) and then by the pipeline (its ambiguity) on the same frame. One
+entry, read and replaced as a whole (one reference: a thread sees the old or the new one)."""
+
+
 def grid_mixture(gs: GridState, grid: Grid) -> Mixture:
-    """The grid posterior as a mixture, its most probable point's basin and the mass outside it."""
+    """The grid posterior as a mixture, its most probable point's basin and the mass outside it.
+
+    The same objects as the last call (states are never modified in place) give its result again."""
+    last = _last_mixture[0]
+    if last is not None and last[0] is gs and last[1] is grid:
+        return last[2]
+    mix = _grid_mixture(gs, grid)
+    _last_mixture[0] = (gs, grid, mix)
+    return mix
+
+
+def _grid_mixture(gs: GridState, grid: Grid) -> Mixture:
     loglik, offset, cov = _cell(gs, grid)
     w = np.exp(loglik - loglik.max())
     w = w / w.sum()

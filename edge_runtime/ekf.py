@@ -143,6 +143,17 @@ class FilterConfig:
         if not 0.0 <= self.consider_update <= 1.0:
             raise ValueError(f"consider_update={self.consider_update} must lie in [0, 1]")
 
+    @functools.cached_property
+    def bounds(self) -> list[tuple[float, float]]:
+        """[(low_i, high_i)] as Python floats: the per-update domain check on n values (built once)."""
+        return list(zip(np.asarray(self.low, dtype=float).tolist(), np.asarray(self.high, dtype=float).tolist(),
+                        strict=True))
+
+    @functools.cached_property
+    def floor_values(self) -> list[float]:
+        """``q_floor`` as Python floats (built once)."""
+        return np.asarray(self.q_floor, dtype=float).tolist()
+
     def gate(self, m: int) -> float:
         """NIS above which an innovation of m components is an outlier (inf when gating is off)."""
         return math.inf if self.gate_prob >= 1.0 else chi2_ppf(self.gate_prob, m)  # cached there
@@ -233,19 +244,65 @@ def adapt_q(state: FilterState, q: np.ndarray | None, cfg: FilterConfig) -> Filt
             total = total - old
             if float(np.vdot(old, old)) > float(np.vdot(total, total)):
                 total = sum(window)
-    Q = np.zeros_like(state.P)
     if window:
         mean = total / cfg.window
-        w, V = np.linalg.eigh(0.5 * (mean + mean.T))
-        Q = (V * np.maximum(w, 0.0)) @ V.T  # the nearest PSD matrix: negative excess is no process noise
-    Q.flat[:: Q.shape[0] + 1] = np.maximum(Q.diagonal(), cfg.q_floor)  # the diagonal floored
+        if mean.shape[0] == 2:  # Python floats end to end: the same values as the general lines below
+            q00, q01, q11 = _psd_2x2(mean)  # negative excess is no process noise
+            f0, f1 = cfg.floor_values
+            Q = np.array([[max(q00, f0), q01], [q01, max(q11, f1)]])  # the diagonal floored
+        else:
+            Q = _nearest_psd(mean)  # negative excess is no process noise
+            Q.flat[:: Q.shape[0] + 1] = np.maximum(Q.diagonal(), cfg.q_floor)  # the diagonal floored
+    else:
+        Q = np.diag(np.maximum(cfg.q_floor, 0.0))  # an empty window: no excess, the zero matrix floored
     return state._replace(Q=Q, window=window, window_sum=total)
+
+
+def _nearest_psd(M: np.ndarray) -> np.ndarray:
+    """The nearest (Frobenius) positive semi-definite matrix to the symmetric part of M (n, n): V max(w, 0) V^T.
+
+    For n = 2 in closed form on Python floats (the default bundle's state; numpy's eigh was a third
+    of adapt_q): eigenvalues l = t/2 +- sqrt(((a - d)/2)^2 + b^2) (the smaller in magnitude as
+    det / the larger); both >= 0: the matrix itself; both <= 0: zero; else l_max v v^T, v its unit eigenvector.
+    """
+    if M.shape[0] != 2:
+        w, V = np.linalg.eigh(0.5 * (M + M.T))
+        return (V * np.maximum(w, 0.0)) @ V.T
+    q00, q01, q11 = _psd_2x2(M)
+    return np.array([[q00, q01], [q01, q11]])
+
+
+def _psd_2x2(M: np.ndarray) -> tuple[float, float, float]:
+    """:func:`_nearest_psd` of a 2x2 M as its entries (q00, q01, q11), Python floats."""
+    (a, b01), (b10, d) = M.tolist()
+    b = 0.5 * (b01 + b10)
+    mid, rad = 0.5 * (a + d), math.hypot(0.5 * (a - d), b)
+    # the eigenvalue of the larger magnitude from mid +- rad (no cancellation), the other as det / it:
+    # mid + rad alone loses the small one's digits (one 6e-12 beside -3.6e-5: 1e-9 relative)
+    if not math.isfinite(mid + rad):
+        raise np.linalg.LinAlgError(f"process-noise window mean is not finite: {M.tolist()}")
+    big = mid + rad if mid >= 0.0 else mid - rad
+    if big == 0.0:
+        return 0.0, 0.0, 0.0
+    small = (a * d - b * b) / big
+    top, low = (big, small) if big >= small else (small, big)
+    if low >= 0.0:
+        return a, b, d
+    if not top > 0.0:
+        return 0.0, 0.0, 0.0
+    # the eigenvector of top: (b, top - a) and (top - d, b) both are; the longer one has the smaller rounding
+    u, v = (b, top - a) if abs(top - a) >= abs(top - d) else (top - d, b)
+    norm2 = u * u + v * v
+    if norm2 == 0.0:  # b = 0 and top = a = d: a multiple of the identity, handled above unless top <= 0
+        return max(a, 0.0), 0.0, max(d, 0.0)
+    f = top / norm2
+    return f * u * u, f * u * v, f * v * v
 
 
 def excess_correction(K: np.ndarray, y: np.ndarray, S: np.ndarray, H: np.ndarray, Q: np.ndarray) -> np.ndarray:
     """q = K (y y^T - S0) K^T with S0 = S - H Q H^T: the correction's excess over the prior's (n, n)."""
     S0 = S - H @ Q @ H.T
-    return K @ (np.outer(y, y) - S0) @ K.T
+    return K @ (y[:, None] * y[None, :] - S0) @ K.T  # y y^T: np.outer's products, without its reshapes
 
 
 class _Gain(NamedTuple):
@@ -266,6 +323,63 @@ class _Gain(NamedTuple):
         if self.dc is None:
             return state._replace(x=self.x, P=self.P, C=self.C)
         return state._replace(x=self.x, P=self.P, C=self.C, dc=self.dc, P_cc=self.P_cc)
+
+
+_LOG_2PI = math.log(2.0 * math.pi)
+
+
+def _plus_noise(HPHt: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """S = sym(H_a P_a H_a^T) + R (m, m) for R (m, m) or its diagonal (m,).
+
+    A diagonal R is added to the diagonal only: the same sums as adding the matrix (its zeros
+    change nothing), and symmetrising first leaves the diagonal as it is (0.5 (d + d) = d), so
+    this is what ``0.5 (S + S^T)`` of ``H_a P_a H_a^T + R`` gives, bit for bit, in fewer calls.
+    """
+    if R.ndim == 1:
+        S = 0.5 * (HPHt + HPHt.T)
+        S.flat[:: S.shape[0] + 1] += R
+        return S
+    S = HPHt + R
+    return 0.5 * (S + S.T)
+
+
+def _clip(x: np.ndarray, cfg: FilterConfig) -> tuple[np.ndarray, bool]:
+    """(x (n,) clipped into [low, high], whether it had to be): checked on Python floats, clipped only then."""
+    if not any(v < lo or v > hi for v, (lo, hi) in zip(x.tolist(), cfg.bounds, strict=True)):
+        return x, False
+    return np.minimum(np.maximum(x, cfg.low), cfg.high), True  # np.clip's result, without its overhead
+
+
+def _spd_solve(S: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, float]:
+    """(S^-1 B (m, k), log det S) for S (m, m) symmetric positive definite, B (m, k); LinAlgError if S is not.
+
+    Both from the Cholesky factor S = L L^T (L u = B, L^T x = u). For m = 2 (two probes' 1X, the
+    default bundle) on Python floats in closed form, l00 = sqrt(s00), l10 = s10 / l00, l11 =
+    sqrt(s11 - l10^2): numpy's factorisation, solve and log were ~15 us of the update on a 2x2
+    matrix, their wrappers' per-call cost. Otherwise numpy's (LU) solve and Cholesky factor.
+    """
+    if S.shape[0] == 2:
+        (s00, s01), (_, s11) = S.tolist()
+        if not s00 > 0.0:  # also NaN
+            raise np.linalg.LinAlgError("innovation covariance is not positive definite")
+        l00 = math.sqrt(s00)
+        l10 = s01 / l00
+        e = s11 - l10 * l10
+        if not e > 0.0:
+            raise np.linalg.LinAlgError("innovation covariance is not positive definite")
+        l11 = math.sqrt(e)
+        b0, b1 = B.tolist()
+        u0 = [v / l00 for v in b0]
+        x1 = [(v - l10 * u) / l11 / l11 for v, u in zip(b1, u0, strict=True)]
+        x0 = [(u - l10 * v) / l00 for u, v in zip(u0, x1, strict=True)]
+        return np.array([x0, x1]), 2.0 * (math.log(l00) + math.log(l11))
+    L = np.linalg.cholesky(S)
+    return np.linalg.solve(S, B), 2.0 * float(np.log(L.diagonal()).sum())
+
+
+def _noise_term(K: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """K R K^T for R (m, m) or its diagonal (m,): (K r) K^T is K R K^T term for term (R is zero off its diagonal)."""
+    return (K * R) @ K.T if R.ndim == 1 else K @ R @ K.T
 
 
 @functools.lru_cache(maxsize=16)
@@ -293,14 +407,13 @@ def _schmidt(state: FilterState, z, h, H, Hc, R, cfg: FilterConfig) -> _Gain:
     if cfg.consider_update > 0.0:
         return _partial(state, y, Ha, Pa, R, cfg)
     PaHt = Pa @ Ha.T  # (n+p, m): cov(a, z); its first n rows are cov(x, z) = P H^T + C H_c^T
-    S = Ha @ PaHt + R  # = H P H^T + H C H_c^T + H_c C^T H^T + H_c P_cc H_c^T + R
-    S = 0.5 * (S + S.T)
-    L = np.linalg.cholesky(S)  # S must be positive definite; its factor gives log det S
+    S = _plus_noise(Ha @ PaHt, R)  # = H P H^T + H C H_c^T + H_c C^T H^T + H_c P_cc H_c^T + R
     # K^T = S^-1 (P H^T + C H_c^T)^T and S^-1 y from one solve with both right-hand sides
-    sol = np.linalg.solve(S, np.concatenate((PaHt[:n].T, y[:, None]), axis=1))
+    # (S must be positive definite; its Cholesky factor gives log det S)
+    sol, logdet = _spd_solve(S, np.concatenate((PaHt[:n].T, y[:, None]), axis=1))
     K = sol[:, :n].T  # (n, m)
     nis = float(y @ sol[:, n])
-    loglik = -0.5 * (nis + 2.0 * float(np.log(L.diagonal()).sum()) + m * math.log(2.0 * math.pi))
+    loglik = -0.5 * (nis + logdet + m * _LOG_2PI)
     # Joseph form of the augmented covariance with gain [K; 0]: A = I - [K; 0] H_a, whose state
     # rows are A_x = [I - K H, -K H_c] and consider rows [0, I]; so [P^+, C^+] = A_x P_a A^T + [K R K^T, 0]:
     #   C^+ = (A_x P_a)[:, n:] = (I - K H) C - K H_c P_cc
@@ -308,10 +421,8 @@ def _schmidt(state: FilterState, z, h, H, Hc, R, cfg: FilterConfig) -> _Gain:
     Ax = _state_rows(n, Pa.shape[0] - n) - K @ Ha
     AP = Ax @ Pa
     C_new = AP[:, n:]
-    P_new = AP @ Ax.T + K @ R @ K.T
-    x_new = x + K @ y
-    clipped = bool(((x_new < cfg.low) | (x_new > cfg.high)).any())
-    x_new = np.minimum(np.maximum(x_new, cfg.low), cfg.high)  # np.clip's result, without its overhead
+    P_new = AP @ Ax.T + _noise_term(K, R)
+    x_new, clipped = _clip(x + K @ y, cfg)
     return _Gain(K, x_new, 0.5 * (P_new + P_new.T), C_new, y, S, nis, loglik, clipped)
 
 
@@ -334,21 +445,17 @@ def _partial(state: FilterState, y, Ha, Pa, R, cfg: FilterConfig) -> _Gain:
     n, m = state.x.size, y.size
     eye, w = _partial_rows(n, Pa.shape[0] - n, cfg.consider_update)
     PaHt = Pa @ Ha.T  # (n+p, m): cov(a, z)
-    S = Ha @ PaHt + R
-    S = 0.5 * (S + S.T)
-    L = np.linalg.cholesky(S)
-    sol = np.linalg.solve(S, np.concatenate((PaHt.T, y[:, None]), axis=1))
+    S = _plus_noise(Ha @ PaHt, R)
+    sol, logdet = _spd_solve(S, np.concatenate((PaHt.T, y[:, None]), axis=1))
     Ka = sol[:, :-1].T  # (n+p, m): the augmented system's optimal gain [K; K_c]
     nis = float(y @ sol[:, -1])
-    loglik = -0.5 * (nis + 2.0 * float(np.log(L.diagonal()).sum()) + m * math.log(2.0 * math.pi))
+    loglik = -0.5 * (nis + logdet + m * _LOG_2PI)
     Kp = Ka if cfg.consider_update == 1.0 else Ka * w  # K' = [K; beta K_c]
     A = eye - Kp @ Ha
-    Pa_new = A @ Pa @ A.T + Kp @ R @ Kp.T
+    Pa_new = A @ Pa @ A.T + _noise_term(Kp, R)
     Pa_new = 0.5 * (Pa_new + Pa_new.T)
     corr = Kp @ y
-    x_new = state.x + corr[:n]
-    clipped = bool(((x_new < cfg.low) | (x_new > cfg.high)).any())
-    x_new = np.minimum(np.maximum(x_new, cfg.low), cfg.high)
+    x_new, clipped = _clip(state.x + corr[:n], cfg)
     dc = corr[n:] if state.dc is None else state.dc + corr[n:]  # dc^- = 0 when the state has none yet
     return _Gain(Ka[:n], x_new, Pa_new[:n, :n], Pa_new[:n, n:], y, S, nis, loglik, clipped, dc, Pa_new[n:, n:])
 
@@ -371,6 +478,19 @@ def update(
     return new, StepInfo(g.y, g.S, g.nis, g.loglik, True, g.clipped)
 
 
+def _steps(x: np.ndarray, ref: np.ndarray, std: list[float]) -> float:
+    """max_i |x_i - ref_i| / std_i: the largest component of a step, in standard deviations (NaN if one is,
+    as numpy's max gives)."""
+    top = 0.0
+    for a, b, s in zip(x.tolist(), ref.tolist(), std, strict=True):
+        v = abs(a - b) / s
+        if v > top or v != v:
+            top = v
+        if top != top:
+            break
+    return top
+
+
 def iterated_update(
     state: FilterState,
     z: np.ndarray,
@@ -388,25 +508,26 @@ def iterated_update(
     """
     x_bar = state.x
     h, H, Hc, var = evaluate(x_bar)
-    g = _schmidt(state, z, h, H, Hc, np.diag(sensor_var + var), cfg)
+    g = _schmidt(state, z, h, H, Hc, sensor_var + var, cfg)  # R = diag(sensor_var + var), passed as its diagonal
     first = g
     # the adaptation sees the first linearisation's innovation (the one the gate judges)
     q = excess_correction(g.K, g.y, g.S, H, state.Q)
     if g.nis > cfg.gate(z.size):
         return adapt_q(state, q, cfg), StepInfo(g.y, g.S, g.nis, g.loglik, False, False), 1
-    std = np.sqrt(np.maximum(g.P.diagonal(), 1e-300))
+    # steps in posterior sd, on Python floats (n values: numpy's per-call cost would be most of it)
+    std = [math.sqrt(max(v, 1e-300)) for v in g.P.diagonal().tolist()]
     it = 1
     # a first step within the posterior's standard deviation stays where the linearisation is
     # trusted anyway (the EKF's own assumption); only larger corrections are relinearised
-    if float((np.abs(g.x - x_bar) / std).max()) < ITERATE_ABOVE_STD:
+    if _steps(g.x, x_bar, std) < ITERATE_ABOVE_STD:
         max_iter = 1
     while it < max_iter:
         x_i = g.x
         h, H, Hc, var = evaluate(x_i)
         it += 1
         # linearised at x_i: the innovation about x^- is z - h(x_i) - H_i (x^- - x_i)
-        g = _schmidt(state, z, h + H @ (x_bar - x_i), H, Hc, np.diag(sensor_var + var), cfg)
-        if float((np.abs(g.x - x_i) / std).max()) < tol:
+        g = _schmidt(state, z, h + H @ (x_bar - x_i), H, Hc, sensor_var + var, cfg)
+        if _steps(g.x, x_i, std) < tol:
             break
     new = adapt_q(g.apply(state), q, cfg)
     return new, StepInfo(first.y, first.S, first.nis, first.loglik, True, g.clipped or first.clipped), it
