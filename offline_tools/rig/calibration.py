@@ -192,7 +192,8 @@ class RigCalibration:
         path.parent.mkdir(parents=True, exist_ok=True)
         meta = {"settings": settings, "rng_state": rng_state, "convergence": self.convergence,
                 "sigma_e_um": self.sigma_e_um, "wall_s": self.wall_s}
-        np.savez(path, draws=self.draws, theta_median=self.theta_median, theta_fixed=self.theta_fixed,
+        # compressed: a chain repeats its state at every rejection (95 % of the draws), 20x smaller, lossless
+        np.savez_compressed(path, draws=self.draws, theta_median=self.theta_median, theta_fixed=self.theta_fixed,
                  accept_keep=self.accept_keep, meta=np.array(json.dumps(meta)))
         return path
 
