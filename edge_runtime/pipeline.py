@@ -381,7 +381,7 @@ class Pipeline:
         """One frame into the grid posterior; after ``acquire_frames`` frames the filter starts from it
         (the grid is kept as the node's ambiguity while its mass outside the basin is above the threshold)."""
         grid = grid_step(node.grid if node.grid.frames else None, z, speed, self.model, self.grid, self.cfg.sensor_var)
-        amb, mix = self._ambiguity(grid, (float(speed),))
+        amb, mix = self._ambiguity(grid, grid.speeds)
         shown = mixture_moments(mix, basin=False)
         if grid.frames < self.acquire_frames:
             return node._replace(grid=grid), shown, amb

@@ -94,3 +94,13 @@ def test_mixture_interval_and_exceedance_of_two_separated_modes():
     # planes: |(a, b)| > 3 is the second mode's (its b sd 1 leaves the first mode above 3 with P ~ 0.005)
     planes = AlarmConfig(3.0, None, ((0, 1),), np.random.default_rng(0).standard_normal((4096, 2)))
     assert 0.3 <= mixture_exceed_probability(mix, low, high, planes) < 0.36
+
+
+def test_the_kept_grid_lists_every_frame_of_its_first_fix(bundle):
+    """The kept ambiguity's speeds are those of all the frames its grid holds (the first fix's three), not
+    only the last one's. (First-fix frames 0.5 % apart in speed, where the rule would add a frame to the
+    grid, already resolve this bundle's ambiguity: 3000 and 3016 rad/s do.)"""
+    pipe, records = _run(bundle, [3000.0] * 6)
+    amb = pipe.nodes[0].ambiguity
+    assert all("ambiguous" in r["flags"] for r in records)
+    assert amb.grid.frames == 3 and amb.speeds == amb.grid.speeds == (3000.0,) * 3
