@@ -1,0 +1,42 @@
+"""The rig primary with K pooled stage-2 draws (x 4 linear-discrepancy draws each): its scores on the 82 conditions.
+
+    PYTHONPATH=. python docs/rig/primary_draws_check.py STAGE2.npz K
+
+A throw-away check of the Monte Carlo error of `bench rig --rig-draws` (docs/rig.md, "A second chain and a
+longer run"). Nothing here chooses anything; the last stdout line is one JSON object.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+import numpy as np
+
+from offline_tools.rig.calibration import RigCalibration, dwell_speeds
+from offline_tools.rig.dataset import load_rig_data
+from offline_tools.rig.estimators import diagnose_conditions, linear_discrepancy_influence
+from offline_tools.rig.forward import RigForward
+from offline_tools.rig.icm import CALIBRATION_CONDITIONS
+from offline_tools.rig.model_selection import posterior_scores
+
+
+def main() -> None:
+    path, k = sys.argv[1], int(sys.argv[2])
+    cal, _, _ = RigCalibration.load(path)
+    rec = load_rig_data(None)
+    fw = RigForward(dwell_speeds(rec))
+    scored = [c for c in rec.conditions(labelled=True) if c not in CALIBRATION_CONDITIONS]
+    rng = np.random.default_rng([0, 18, 8])  # the bench's generator for the primary
+    t = time.time()
+    models = [m for theta, tau, sd in cal.parameter_draws(k)
+              for m in linear_discrepancy_influence(fw.influence(theta)[0], rec, tau, sd, rng, 4)]
+    posts = diagnose_conditions(models, rec, scored, rng, n_draws=max(4000, 8 * len(models)))
+    s = posterior_scores(posts, rec.condition_unbalance(scored))
+    print(json.dumps({"stage2": path, "draws": k, "wall_s": time.time() - t,
+                      **{q: v for q, v in s.items() if isinstance(v, float)}}))
+
+
+if __name__ == "__main__":
+    main()
