@@ -149,11 +149,6 @@ class FilterConfig:
         return list(zip(np.asarray(self.low, dtype=float).tolist(), np.asarray(self.high, dtype=float).tolist(),
                         strict=True))
 
-    @functools.cached_property
-    def floor_values(self) -> list[float]:
-        """``q_floor`` as Python floats (built once)."""
-        return np.asarray(self.q_floor, dtype=float).tolist()
-
     def gate(self, m: int) -> float:
         """NIS above which an innovation of m components is an outlier (inf when gating is off)."""
         return math.inf if self.gate_prob >= 1.0 else chi2_ppf(self.gate_prob, m)  # cached there
@@ -245,14 +240,8 @@ def adapt_q(state: FilterState, q: np.ndarray | None, cfg: FilterConfig) -> Filt
             if float(np.vdot(old, old)) > float(np.vdot(total, total)):
                 total = sum(window)
     if window:
-        mean = total / cfg.window
-        if mean.shape[0] == 2:  # Python floats end to end: the same values as the general lines below
-            q00, q01, q11 = _psd_2x2(mean)  # negative excess is no process noise
-            f0, f1 = cfg.floor_values
-            Q = np.array([[max(q00, f0), q01], [q01, max(q11, f1)]])  # the diagonal floored
-        else:
-            Q = _nearest_psd(mean)  # negative excess is no process noise
-            Q.flat[:: Q.shape[0] + 1] = np.maximum(Q.diagonal(), cfg.q_floor)  # the diagonal floored
+        Q = _nearest_psd(total / cfg.window)  # negative excess is no process noise
+        Q.flat[:: Q.shape[0] + 1] = np.maximum(Q.diagonal(), cfg.q_floor)  # the diagonal floored
     else:
         Q = np.diag(np.maximum(cfg.q_floor, 0.0))  # an empty window: no excess, the zero matrix floored
     return state._replace(Q=Q, window=window, window_sum=total)
