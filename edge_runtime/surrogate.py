@@ -108,7 +108,6 @@ class SurrogateModel:
         self.needs_phase = any(o.part != "amplitude" for o in self.outputs)
         self._z_part = np.array([PARTS.index(o.part) for o in self.outputs], dtype=int)
         self._z_channel = np.array([o.channel for o in self.outputs], dtype=int)
-        self._amplitudes_only = not self.needs_phase
         self._channels_needed = 1 + max(o.channel for o in self.outputs)
         self._ood_floor_um = 5.0 * float(cfg["sensor_noise_um"])
         self._affine = self._magnitude_affine(cfg)
@@ -177,7 +176,7 @@ class SurrogateModel:
             raise ValueError(f"frame has {d.size} channels, the bundle's outputs need {self.channels_needed}")
         if self.needs_phase and not onex.phase_referenced:
             raise ValueError("the bundle measures real/imaginary 1X parts: the frame needs a keyphasor phase")
-        if self._amplitudes_only:  # every output an amplitude (the default bundle): no real/imag parts to gather
+        if not self.needs_phase:  # every output an amplitude (the default bundle): no real/imag parts to gather
             return np.abs(d)[self._z_channel]
         # the amplitude, real and imaginary parts of every channel end to end (three C-level calls,
         # where np.stack is a dozen): output j is entry PARTS.index(part_j) * channels + channel_j

@@ -62,12 +62,11 @@ crossing; with the restart 4 and 4 (`step`, seeds 0-5, in-process), and on `segm
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
 import numpy as np
 
-from .acquire import Grid, GridState, grid_from_frames, grid_moments, make_grid
+from .acquire import GridState, grid_from_frames, grid_moments, make_grid
 from .bundle import Bundle
 from .ekf import FilterConfig, FilterState, StepInfo, adapt_q, initial_state, iterated_update, predict
 from .errors import ConfigError
@@ -274,8 +273,8 @@ def _grid_restart(frames: tuple[tuple[np.ndarray, float], ...], k: int, model: S
     frames before the current one (the mode check's grid, during the run), then updated on the current
     frame, whose result is the race's first score; (None, None, grid) when it gates that frame."""
     head, (z, w) = frames[:-1], frames[-1]
-    gs = grid_from_frames(head, model, _grid(model), cfg.sensor_var)
-    x0, P0 = grid_moments(gs, _grid(model), basin=True)
+    gs = grid_from_frames(head, model, make_grid(model), cfg.sensor_var)
+    x0, P0 = grid_moments(gs, make_grid(model), basin=True)
     rival = start_state(x0, P0, gs.speeds, model, cfg, k - 1)
     new, r = _track_one(rival, z, w, model, cfg, False, max_iter)
     if not r.info.updated:
@@ -308,9 +307,9 @@ def _track_one(state: FilterState, z, speed_rad_s: float, model: SurrogateModel,
     if len(pending) < MODE_CHECK_RUN:
         return state, TrackResult(info, first[0], iters)
     frames = (*pending[1:][-MODE_CHECK_FRAMES + 1 :], (z, float(speed_rad_s)))
-    gs = grid_from_frames(frames, model, _grid(model), cfg.sensor_var)
+    gs = grid_from_frames(frames, model, make_grid(model), cfg.sensor_var)
     iters += len(frames)
-    x0, P0 = grid_moments(gs, _grid(model), basin=True)
+    x0, P0 = grid_moments(gs, make_grid(model), basin=True)
     d = x0 - state.x
     if float(d @ np.linalg.solve(state.P + P0, d)) > _lr_gate(model.n):
         # the grid's mode is another state: track both and let the next frames decide
@@ -322,8 +321,3 @@ def _track_one(state: FilterState, z, speed_rad_s: float, model: SurrogateModel,
 def _lr_gate(n: int) -> float:
     return chi2_ppf(0.999, n)  # cached there
 
-
-@functools.lru_cache(maxsize=8)
-def _grid(model: SurrogateModel) -> Grid:
-    """The state-domain grid of a model (built once per model)."""
-    return make_grid(model)
