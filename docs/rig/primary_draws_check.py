@@ -15,6 +15,7 @@ import time
 import numpy as np
 
 from offline_tools.rig.calibration import RigCalibration, dwell_speeds
+from offline_tools.rig.commands import LINEAR_DISCREPANCY_DRAWS, MIXTURE_SAMPLES_PER_MODEL, STREAMS
 from offline_tools.rig.dataset import load_rig_data
 from offline_tools.rig.estimators import diagnose_conditions, linear_discrepancy_influence
 from offline_tools.rig.forward import RigForward
@@ -28,11 +29,12 @@ def main() -> None:
     rec = load_rig_data(None)
     fw = RigForward(dwell_speeds(rec))
     scored = [c for c in rec.conditions(labelled=True) if c not in CALIBRATION_CONDITIONS]
-    rng = np.random.default_rng([0, 18, 8])  # the bench's generator for the primary
+    rng = np.random.default_rng([0, 18, STREAMS["primary"]])  # the bench's generator for the primary
     t = time.time()
     models = [m for theta, tau, sd in cal.parameter_draws(k)
-              for m in linear_discrepancy_influence(fw.influence(theta)[0], rec, tau, sd, rng, 4)]
-    posts = diagnose_conditions(models, rec, scored, rng, n_draws=max(4000, 8 * len(models)))
+              for m in linear_discrepancy_influence(fw.influence(theta)[0], rec, tau, sd, rng,
+                                                    LINEAR_DISCREPANCY_DRAWS)]
+    posts = diagnose_conditions(models, rec, scored, rng, n_draws=max(4000, MIXTURE_SAMPLES_PER_MODEL * len(models)))
     s = posterior_scores(posts, rec.condition_unbalance(scored))
     print(json.dumps({"stage2": path, "draws": k, "wall_s": time.time() - t,
                       **{q: v for q, v in s.items() if isinstance(v, float)}}))

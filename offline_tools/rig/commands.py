@@ -25,7 +25,14 @@ from ..common import emit_json, log
 __all__ = ["add_commands", "add_bench_args", "BENCHMARKS", "run_bench"]
 
 LINEAR_DISCREPANCY_DRAWS = 4
-"""Draws of the primary's linear discrepancy E_s per stage-2 draw (16 x 4 = 64 pooled models; the protocol's)."""
+"""Draws of the primary's linear discrepancy E_s per stage-2 draw (256 x 4 = 1024 pooled models; the protocol's)."""
+MIXTURE_SAMPLES_PER_MODEL = 8
+"""Samples of each pooled model's posterior for a condition's intervals (at least 4000 in all)."""
+STREAMS = {"primary": 8, "constant_d": 10, "cv": 11, "extrapolating": 12, "logscale": 13, "bootstrap": 14,
+           "blind": 15, "stage3": 16}
+"""Generator keys after stage 2: each consumer draws from default_rng([seed, 18, key]), so no figure depends on
+the stage-2 chain's accept/reject path, only on its result (docs/rig/headline_protocol.md). Keys 0-6 are the inner
+cross-validations' (model_selection.select_candidate)."""
 BENCHMARKS = {"rig": "RK-4 rig: ICM vs the calibrated Bayesian estimators (primary, cross-validated)"}
 
 
@@ -165,7 +172,7 @@ def add_bench_args(b: argparse.ArgumentParser) -> None:
     b.add_argument("--rig-chains", type=int, default=4, help="rig: DRAM chains")
     b.add_argument("--rig-starts", type=int, default=12, help="rig: Powell searches for the chains' starting points")
     b.add_argument("--rig-maxfev", type=int, default=1500, help="rig: evaluations per Powell search")
-    b.add_argument("--rig-draws", type=int, default=16, help="rig: calibration draws the primary posterior pools")
+    b.add_argument("--rig-draws", type=int, default=256, help="rig: stage-2 draws the primary posterior pools")
     b.add_argument("--rig-seed", type=int, default=0, help="rig: seed of DRAM, folds, posterior draws, bootstrap")
     b.add_argument("--blind-out", help="rig: write the blind predictions CSV here")
     b.add_argument("--rig-no-edge", action="store_true", help="rig: skip stage 3 (bundle, edge-diag replays, tracking)")
@@ -252,7 +259,10 @@ def run_bench(args: argparse.Namespace) -> int:
     )
 
     commit = _commit()  # the code that produced the results, read before anything runs
-    rng = np.random.default_rng(args.rig_seed)
+
+    def stream(name: str) -> np.random.Generator:
+        return np.random.default_rng([args.rig_seed, 18, STREAMS[name]])
+
     rec = load_rig_data(args.rig_data)
     labelled = rec.conditions(labelled=True)
     scored = [c for c in labelled if c not in CALIBRATION_CONDITIONS]
@@ -263,23 +273,27 @@ def run_bench(args: argparse.Namespace) -> int:
     log(f"ICM: {s_icm}")
 
     fw = RigForward(dwell_speeds(rec))
-    cal = _stage2(args, fw, rec, rng)
+    cal = _stage2(args, fw, rec)
     # primary: the two-component prior and posterior mean; the a-priori scale-mixture prior with the median rule
     # is scored beside it (docs/rig/cv_selection_protocol.md, amendment 1)
     draws = cal.parameter_draws(args.rig_draws)
+
+    def diagnose_pooled(models: list, conditions: list[str], rng: np.random.Generator) -> list:
+        return diagnose_conditions(models, rec, conditions, rng, max(4000, MIXTURE_SAMPLES_PER_MODEL * len(models)))
+
     const_model = [physics_influence(fw.influence(theta)[0], rec, tau, sd) for theta, tau, sd in draws]
-    s_const = posterior_scores(diagnose_conditions(const_model, rec, scored, rng), u_true)
+    s_const = posterior_scores(diagnose_pooled(const_model, scored, stream("constant_d")), u_true)
     log(f"primary, constant d (as it was): {s_const}")
-    # the primary: the discrepancy linear in the unbalance (docs/rig/primary_discrepancy_protocol.md), on its own
-    # generator, so that every figure after it (the cv folds above all) is drawn as before it was added
-    lin_rng = np.random.default_rng([args.rig_seed, 18, 8])
+    # the primary: the discrepancy linear in the unbalance (docs/rig/primary_discrepancy_protocol.md)
+    lin_rng = stream("primary")
     primary_model = [m for theta, tau, sd in draws
                      for m in linear_discrepancy_influence(fw.influence(theta)[0], rec, tau, sd, lin_rng,
                                                            LINEAR_DISCREPANCY_DRAWS)]
-    post_p = diagnose_conditions(primary_model, rec, scored, lin_rng)
+    post_p = diagnose_pooled(primary_model, scored, lin_rng)
     s_p = posterior_scores(post_p, u_true)
     log(f"primary: {s_p}")
 
+    rng = stream("cv")
     folds = grouped_folds(labelled, 5, rng)
     cv = _cross_validate(args, rec, labelled, folds, rng)
     posts = [cv["posts"][c] for c in scored]
@@ -289,6 +303,7 @@ def run_bench(args: argparse.Namespace) -> int:
     train, test = extrapolation_split(rec, labelled)
     test = [c for c in test if c not in CALIBRATION_CONDITIONS]
     u_x = rec.condition_unbalance(test)
+    rng = stream("extrapolating")
     x_sel, x_inner = select_candidate(rec, train, np.random.default_rng([args.rig_seed, 18, len(folds)]), rng)
     x_r2, r2_ls = {}, None
     for name, cand in cv["candidates"].items():
@@ -303,9 +318,9 @@ def run_bench(args: argparse.Namespace) -> int:
                           "extrapolating_r2pred": x_r2[name]} for name in cv["candidates"]}
     alt_prior = {**PRIORS["logscale"], "point": "median"}
     alt_model = [physics_influence(fw.influence(theta)[0], rec, tau, sd, **alt_prior) for theta, tau, sd in draws]
-    s_p_alt = posterior_scores(diagnose_conditions(alt_model, rec, scored, rng), u_true)
+    s_p_alt = posterior_scores(diagnose_pooled(alt_model, scored, stream("logscale")), u_true)
 
-    boot = {}
+    boot, rng = {}, stream("bootstrap")
     for name, ps in (("primary", post_p), ("cv", posts)):
         est = np.array([p.estimate for p in ps])
         call = np.array([p.p_loaded for p in ps]) >= 0.5
@@ -362,6 +377,7 @@ def run_bench(args: argparse.Namespace) -> int:
         "commit": commit,
     }
     if args.blind_out:
+        rng = stream("blind")
         d_sel, d_inner = select_candidate(rec, labelled, np.random.default_rng([args.rig_seed, 18, len(folds) + 1]),
                                           rng)
         out["cv_selection"]["deploy_inner_mae_coverage_crosstalk"] = _compact(d_inner)
@@ -371,7 +387,7 @@ def run_bench(args: argparse.Namespace) -> int:
         blind = rec.conditions(labelled=False)
         _write_blind(Path(args.blind_out), blind, diagnose_conditions(deploy, rec, blind, rng), commit)
     if not args.rig_no_edge:
-        out["edge"] = _edge(args, rec, cal, scored, u_true, u_icm, rng, commit)
+        out["edge"] = _edge(args, rec, cal, scored, u_true, u_icm, stream("stage3"), commit)
     emit_json(out)
     return 0
 
@@ -417,10 +433,10 @@ def _write_blind_edge(path: Path, blind: dict, commit: str, rng: np.random.Gener
                             f"{hi:.3f}", f"{p[d]:.3f}", est.frames, commit])
 
 
-def _stage2(args: argparse.Namespace, fw, rec, rng: np.random.Generator):
-    """The stage-2 DRAM result: from the cache `--rig-stage2` when it was made with these settings (the
-    generator continues from the state the run left it in, so every later figure is the uncached run's),
-    else computed (and cached when `--rig-stage2` is given)."""
+def _stage2(args: argparse.Namespace, fw, rec):
+    """The stage-2 DRAM result, on the generator default_rng(seed): from the cache `--rig-stage2` when it was
+    made with these settings, else computed (and cached when `--rig-stage2` is given). Nothing after stage 2
+    draws from its generator (STREAMS), so a cached result gives every later figure of the uncached run."""
     import hashlib
 
     from ..calibration.dram import DramSettings
@@ -431,13 +447,13 @@ def _stage2(args: argparse.Namespace, fw, rec, rng: np.random.Generator):
                 "data_sha256": hashlib.sha256(Path(rec.source).read_bytes()).hexdigest()}
     cache = Path(args.rig_stage2) if args.rig_stage2 else None
     if cache is not None and cache.is_file():
-        cal, saved, state = RigCalibration.load(cache)
+        cal, saved, _ = RigCalibration.load(cache)
         if saved != settings:
             raise ValueError(f"{cache} was made with {saved}, not {settings}; remove it or pass another --rig-stage2")
-        rng.bit_generator.state = state
         log(f"stage 2 read from {cache}")
         return cal
     dram = DramSettings(n_burn=args.rig_burn, n_keep=args.rig_keep)
+    rng = np.random.default_rng(args.rig_seed)
     cal = calibrate(fw, rec, rng, dram, args.rig_chains, args.rig_starts, args.rig_maxfev)
     if cache is not None:
         cal.save(cache, settings, rng.bit_generator.state)

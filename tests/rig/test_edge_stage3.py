@@ -227,7 +227,7 @@ def test_stage_two_cache_round_trip_and_mismatch(tmp_path):
     args = argparse.Namespace(rig_burn=5, rig_keep=5, rig_chains=2, rig_starts=1, rig_maxfev=1, rig_seed=0,
                               rig_stage2=str(path))
     with pytest.raises(ValueError, match="was made with"):
-        _stage2(args, None, load_rig_data(), np.random.default_rng(0))
+        _stage2(args, None, load_rig_data())
 
 
 def _restart_setup(tmp_path):
@@ -297,3 +297,12 @@ def test_one_stray_frame_does_not_restart_the_filter(tmp_path):
             state, r = track(state, zg[j], w[j], model, cfg, restart=start)
             restarted.append(r.reacquired)
     assert restarted[2]
+
+
+def test_bench_generators_are_distinct_and_clear_of_the_inner_cross_validations():
+    """Each consumer after stage 2 has its own generator key (docs/rig/headline_protocol.md); keys 0-6 are the
+    inner cross-validations' (5 outer folds, the extrapolating split, the deployable model)."""
+    from offline_tools.rig.commands import STREAMS
+
+    keys = list(STREAMS.values())
+    assert len(set(keys)) == len(keys) and min(keys) > 6
