@@ -2,12 +2,14 @@
 
     PYTHONPATH=. python docs/rig/primary_draws_check.py STAGE2.npz K
 
-A throw-away check of the Monte Carlo error of `bench rig --rig-draws` (docs/rig.md, "A second chain and a
-longer run"). Nothing here chooses anything; the last stdout line is one JSON object.
+A check of the Monte Carlo error of `bench rig --rig-draws` (docs/rig.md, "The earlier chains"); with the
+bench's K (256) it gives the bench's primary to every digit, and beside it the same posteriors with the median
+point rule (`median_rule`). Nothing here chooses anything; the last stdout line is one JSON object.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import time
@@ -35,9 +37,14 @@ def main() -> None:
               for m in linear_discrepancy_influence(fw.influence(theta)[0], rec, tau, sd, rng,
                                                     LINEAR_DISCREPANCY_DRAWS)]
     posts = diagnose_conditions(models, rec, scored, rng, n_draws=max(4000, MIXTURE_SAMPLES_PER_MODEL * len(models)))
-    s = posterior_scores(posts, rec.condition_unbalance(scored))
+    u_true = rec.condition_unbalance(scored)
+    s = posterior_scores(posts, u_true)
+    # the same posteriors with the median point rule (the Bayes rule for the absolute magnitude error): reported
+    # beside the bench's posterior mean, never the headline (docs/rig.md, "The comparison")
+    s_med = posterior_scores([dataclasses.replace(p, point="median") for p in posts], u_true)
     print(json.dumps({"stage2": path, "draws": k, "wall_s": time.time() - t,
-                      **{q: v for q, v in s.items() if isinstance(v, float)}}))
+                      **{q: v for q, v in s.items() if isinstance(v, float)},
+                      "median_rule": {q: v for q, v in s_med.items() if isinstance(v, float)}}))
 
 
 if __name__ == "__main__":
