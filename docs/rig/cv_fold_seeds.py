@@ -2,12 +2,12 @@
 
     PYTHONPATH=. python docs/rig/cv_fold_seeds.py 1 2
 
-For each seed: grouped 5-fold folds of the 85 labelled conditions drawn as the bench draws them with
-`--rig-seed SEED` (`default_rng([seed, 18, STREAMS["cv"]])`, independent of stage 2: seed 0 is the
-bench's draw), the bench's cv procedure (`offline_tools.rig.commands._cross_validate`: per fold, the
-inner-CV selection on the training folds alone, every candidate scored beside it), and the scores on the
-82 conditions of the procedure, of the variant as it was (two/const/mean) and of the best and worst drift
-candidates. Nothing here chooses anything. Last stdout line: one JSON object.
+For each seed: grouped 5-fold folds of the 85 labelled conditions and the bench's cv procedure on them,
+as `bench rig --rig-seed SEED` draws them (`offline_tools.rig.commands.outer_cross_validation`,
+independent of stage 2: seed 0 is the bench's draw; per fold, the inner-CV selection on the training folds
+alone, every candidate scored beside it), and the scores on the 82 conditions of the procedure, of the
+variant as it was (two/const/mean) and of the best and worst drift candidates. Nothing here chooses
+anything. Last stdout line: one JSON object.
 """
 
 from __future__ import annotations
@@ -15,10 +15,8 @@ from __future__ import annotations
 import argparse
 import json
 
-import numpy as np
-
-from offline_tools.rig.commands import STREAMS, _cross_validate
-from offline_tools.rig.dataset import grouped_folds, load_rig_data
+from offline_tools.rig.commands import outer_cross_validation
+from offline_tools.rig.dataset import load_rig_data
 from offline_tools.rig.icm import CALIBRATION_CONDITIONS
 from offline_tools.rig.model_selection import posterior_scores
 
@@ -35,9 +33,7 @@ def main() -> None:
     u_true = rec.condition_unbalance(scored)
     out = {}
     for seed in args.seeds:
-        rng = np.random.default_rng([seed, 18, STREAMS["cv"]])
-        folds = grouped_folds(labelled, 5, rng)
-        cv = _cross_validate(argparse.Namespace(rig_seed=seed), rec, labelled, folds, rng)
+        folds, cv = outer_cross_validation(rec, labelled, seed)
         cands = {n: posterior_scores([p[c] for c in scored], u_true) for n, p in cv["candidate_posts"].items()}
         drift = sorted((n for n in cands if "/drift/" in n), key=lambda n: cands[n]["mae_gmm"])
         pick = {"procedure": posterior_scores([cv["posts"][c] for c in scored], u_true),

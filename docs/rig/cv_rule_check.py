@@ -8,7 +8,7 @@ about 130 inner disk-points (standard error about 0.026 at 0.90), so it rejects 
 0.90 by chance about half the time. The alternative here, looked at after the bench's scores were seen (so it is
 reported, never used for a headline): keep a candidate unless its inner coverage is significantly below 0.90,
 one-sided at 5 % (coverage >= 0.90 - 1.645 sqrt(0.9 x 0.1 / n), n its inner disk-points). Per seed: the same
-outer folds and inner tables as the bench with `--rig-seed SEED` (commands._cross_validate), the alternative's
+outer folds and inner tables as the bench with `--rig-seed SEED` (commands.outer_cross_validation), the alternative's
 choice per fold and its outer scores; from the bench JSON, its choice on the extrapolating split and that
 candidate's R2pred. Last stdout line: one JSON object.
 """
@@ -20,8 +20,8 @@ import json
 
 import numpy as np
 
-from offline_tools.rig.commands import STREAMS, _cross_validate
-from offline_tools.rig.dataset import extrapolation_split, grouped_folds, load_rig_data
+from offline_tools.rig.commands import outer_cross_validation
+from offline_tools.rig.dataset import extrapolation_split, load_rig_data
 from offline_tools.rig.icm import CALIBRATION_CONDITIONS
 from offline_tools.rig.model_selection import posterior_scores
 
@@ -51,9 +51,7 @@ def main() -> None:
     u_true = rec.condition_unbalance(scored)
     out: dict = {}
     for seed in args.seeds:
-        rng = np.random.default_rng([seed, 18, STREAMS["cv"]])
-        folds = grouped_folds(labelled, 5, rng)
-        cv = _cross_validate(argparse.Namespace(rig_seed=seed), rec, labelled, folds, rng)
+        folds, cv = outer_cross_validation(rec, labelled, seed)
         posts, chosen = {}, []
         for f, per in zip(folds, cv["folds"], strict=True):
             n_points = 2 * len([c for c in labelled if c not in f and c not in CALIBRATION_CONDITIONS])

@@ -14,12 +14,9 @@ import json
 import sys
 import time
 
-import numpy as np
-
 from offline_tools.rig.calibration import RigCalibration, dwell_speeds
-from offline_tools.rig.commands import LINEAR_DISCREPANCY_DRAWS, MIXTURE_SAMPLES_PER_MODEL, STREAMS
+from offline_tools.rig.commands import bench_generator, diagnose_pooled, primary_models
 from offline_tools.rig.dataset import load_rig_data
-from offline_tools.rig.estimators import diagnose_conditions, linear_discrepancy_influence
 from offline_tools.rig.forward import RigForward
 from offline_tools.rig.icm import CALIBRATION_CONDITIONS
 from offline_tools.rig.model_selection import posterior_scores
@@ -31,12 +28,11 @@ def main() -> None:
     rec = load_rig_data(None)
     fw = RigForward(dwell_speeds(rec))
     scored = [c for c in rec.conditions(labelled=True) if c not in CALIBRATION_CONDITIONS]
-    rng = np.random.default_rng([0, 18, STREAMS["primary"]])  # the bench's generator for the primary
+    rng = bench_generator(0, "primary")
     t = time.time()
-    models = [m for theta, tau, sd in cal.parameter_draws(k)
-              for m in linear_discrepancy_influence(fw.influence(theta)[0], rec, tau, sd, rng,
-                                                    LINEAR_DISCREPANCY_DRAWS)]
-    posts = diagnose_conditions(models, rec, scored, rng, n_draws=max(4000, MIXTURE_SAMPLES_PER_MODEL * len(models)))
+    draws = cal.parameter_draws(k)
+    models = primary_models([fw.influence(theta)[0] for theta, _, _ in draws], draws, rec, rng)
+    posts = diagnose_pooled(models, rec, scored, rng)
     u_true = rec.condition_unbalance(scored)
     s = posterior_scores(posts, u_true)
     # the same posteriors with the median point rule (the Bayes rule for the absolute magnitude error): reported

@@ -36,6 +36,28 @@ cross-validations' (model_selection.select_candidate)."""
 BENCHMARKS = {"rig": "RK-4 rig: ICM vs the calibrated Bayesian estimators (primary, cross-validated)"}
 
 
+def bench_generator(seed: int, name: str) -> np.random.Generator:
+    """The generator of one consumer after stage 2 (STREAMS), as `bench rig --rig-seed seed` draws it."""
+    return np.random.default_rng([seed, 18, STREAMS[name]])
+
+
+def diagnose_pooled(models: list, rec, conditions: list[str], rng: np.random.Generator) -> list:
+    """Each condition's posterior pooled over `models` (one per stage-2 draw), MIXTURE_SAMPLES_PER_MODEL samples
+    of each (at least 4000 in all) for its intervals."""
+    from .estimators import diagnose_conditions
+
+    return diagnose_conditions(models, rec, conditions, rng, max(4000, MIXTURE_SAMPLES_PER_MODEL * len(models)))
+
+
+def primary_models(H_draws: list[np.ndarray], draws: list, rec, rng: np.random.Generator) -> list:
+    """The primary's pooled models: per stage-2 draw (theta, tau, sigma_d) with its influence matrices H,
+    LINEAR_DISCREPANCY_DRAWS draws of the linear discrepancy (docs/rig/primary_discrepancy_protocol.md)."""
+    from .estimators import linear_discrepancy_influence
+
+    return [m for H, (_, tau, sd) in zip(H_draws, draws, strict=True)
+            for m in linear_discrepancy_influence(H, rec, tau, sd, rng, LINEAR_DISCREPANCY_DRAWS)]
+
+
 def _cmd_sensitivity(args: argparse.Namespace) -> int:
     from .calibration import dwell_speeds
     from .dataset import load_rig_data
@@ -214,6 +236,16 @@ def _cross_validate(args: argparse.Namespace, rec, labelled: list[str], folds: l
             "candidates": {c.name: c for c in CANDIDATES}}
 
 
+def outer_cross_validation(rec, labelled: list[str], seed: int) -> tuple[list[list[str]], dict]:
+    """(outer folds, _cross_validate's result) of the cv variant as `bench rig --rig-seed seed` draws them: grouped
+    5-fold folds and the posteriors from bench_generator(seed, "cv"), the inner folds from [seed, 18, k]."""
+    from .dataset import grouped_folds
+
+    rng = bench_generator(seed, "cv")
+    folds = grouped_folds(labelled, 5, rng)
+    return folds, _cross_validate(argparse.Namespace(rig_seed=seed), rec, labelled, folds, rng)
+
+
 def _bootstrap_vs_icm(u_true, u_icm, est, call, rng: np.random.Generator) -> dict:
     """Cluster-bootstrap (1000 resamples of conditions) of an estimator's differences to the ICM:
     {statistic: [on all, 2.5 %, 97.5 %]}. est (m, 2) complex g mm; call (m, 2) bool loaded calls."""
@@ -243,11 +275,10 @@ def _commit() -> str:
 def run_bench(args: argparse.Namespace) -> int:
     """`offline-tools bench rig`."""
     from .calibration import dwell_speeds
-    from .dataset import SPEEDS, extrapolation_split, grouped_folds, load_rig_data
+    from .dataset import SPEEDS, extrapolation_split, load_rig_data
     from .estimators import (
         diagnose_conditions,
         least_squares_estimates,
-        linear_discrepancy_influence,
         physics_influence,
     )
     from .forward import THETA_NAMES, RigForward
@@ -261,7 +292,7 @@ def run_bench(args: argparse.Namespace) -> int:
     commit = _commit()  # the code that produced the results, read before anything runs
 
     def stream(name: str) -> np.random.Generator:
-        return np.random.default_rng([args.rig_seed, 18, STREAMS[name]])
+        return bench_generator(args.rig_seed, name)
 
     rec = load_rig_data(args.rig_data)
     labelled = rec.conditions(labelled=True)
@@ -277,25 +308,16 @@ def run_bench(args: argparse.Namespace) -> int:
     # primary: the two-component prior and posterior mean; the a-priori scale-mixture prior with the median rule
     # is scored beside it (docs/rig/cv_selection_protocol.md, amendment 1)
     draws = cal.parameter_draws(args.rig_draws)
-
-    def diagnose_pooled(models: list, conditions: list[str], rng: np.random.Generator) -> list:
-        return diagnose_conditions(models, rec, conditions, rng, max(4000, MIXTURE_SAMPLES_PER_MODEL * len(models)))
-
-    const_model = [physics_influence(fw.influence(theta)[0], rec, tau, sd) for theta, tau, sd in draws]
-    s_const = posterior_scores(diagnose_pooled(const_model, scored, stream("constant_d")), u_true)
+    H_draws = [fw.influence(theta)[0] for theta, _, _ in draws]  # once per draw: three models below use them
+    const_model = [physics_influence(H, rec, tau, sd) for H, (_, tau, sd) in zip(H_draws, draws, strict=True)]
+    s_const = posterior_scores(diagnose_pooled(const_model, rec, scored, stream("constant_d")), u_true)
     log(f"primary, constant d (as it was): {s_const}")
-    # the primary: the discrepancy linear in the unbalance (docs/rig/primary_discrepancy_protocol.md)
-    lin_rng = stream("primary")
-    primary_model = [m for theta, tau, sd in draws
-                     for m in linear_discrepancy_influence(fw.influence(theta)[0], rec, tau, sd, lin_rng,
-                                                           LINEAR_DISCREPANCY_DRAWS)]
-    post_p = diagnose_pooled(primary_model, scored, lin_rng)
+    lin_rng = stream("primary")  # the primary: the discrepancy linear in the unbalance
+    post_p = diagnose_pooled(primary_models(H_draws, draws, rec, lin_rng), rec, scored, lin_rng)
     s_p = posterior_scores(post_p, u_true)
     log(f"primary: {s_p}")
 
-    rng = stream("cv")
-    folds = grouped_folds(labelled, 5, rng)
-    cv = _cross_validate(args, rec, labelled, folds, rng)
+    folds, cv = outer_cross_validation(rec, labelled, args.rig_seed)
     posts = [cv["posts"][c] for c in scored]
     s_cv = posterior_scores(posts, u_true)
     s_ls = score(u_true, np.array([cv["least_squares"][c] for c in scored]))
@@ -317,8 +339,9 @@ def run_bench(args: argparse.Namespace) -> int:
     cand_scores = {name: {**posterior_scores([cv["candidate_posts"][name][c] for c in scored], u_true),
                           "extrapolating_r2pred": x_r2[name]} for name in cv["candidates"]}
     alt_prior = {**PRIORS["logscale"], "point": "median"}
-    alt_model = [physics_influence(fw.influence(theta)[0], rec, tau, sd, **alt_prior) for theta, tau, sd in draws]
-    s_p_alt = posterior_scores(diagnose_pooled(alt_model, scored, stream("logscale")), u_true)
+    alt_model = [physics_influence(H, rec, tau, sd, **alt_prior)
+                 for H, (_, tau, sd) in zip(H_draws, draws, strict=True)]
+    s_p_alt = posterior_scores(diagnose_pooled(alt_model, rec, scored, stream("logscale")), u_true)
 
     boot, rng = {}, stream("bootstrap")
     for name, ps in (("primary", post_p), ("cv", posts)):
